@@ -1,0 +1,5 @@
+import sys
+
+from multiscope.cli import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+"""Subcommands (to be filled in)."""
+
+
+def register(subparsers) -> None:
+    pass
