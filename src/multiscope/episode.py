@@ -5,16 +5,65 @@ gripper widths and each arm's external wrench ``Gamma_EE = [F; T]`` on the hand,
 at E's origin, in E (N, N·m). A truth file (simulation only, a separate file)
 holds what the estimator must never see. Arms are keyed ``"tool"`` and ``"probe"``.
 
-(I/O, validation and format versioning: see ``save_episode`` / ``load_episode``.)
+Episode file (``save_episode`` / ``load_episode``)::
+
+    {
+      "format": "multiscope.episode", "version": 1,
+      "source": "simulation" | "recording",
+      "robot": {...},                       # a robot description (multiscope.robot.config)
+      "objects": {"tool":  {"name": "wrench", "mesh": null, "scale": 1.0},
+                  "probe": {"name": "probe",  "mesh": null, "scale": 1.0}},
+      "actions": [                          # one entry per poke, in order
+        {"joint_positions": {"tool": [7 rad], "probe": [7 rad]},
+         "gripper_width":   {"tool": m, "probe": m},
+         "wrench":          {"tool": [Fx, Fy, Fz, Tx, Ty, Tz], "probe": [...]},   # N, N·m, in E
+         "sensor_covariance": {"tool": [[6x6]], "probe": [[6x6]]}}                # optional
+      ],
+      "meta": {...}                         # free-form provenance
+    }
+
+Truth file (``save_truth`` / ``load_truth``)::
+
+    {
+      "format": "multiscope.truth", "version": 1,
+      "poses": {"tool": [x, z, theta], "probe": [x, z, theta]},   # m, m, rad, in each arm's E
+      "actions": [
+        {"contact_point_W": [3], "contact_point_E": {"tool": [3], "probe": [3]},
+         "force_W": {"tool": [3], "probe": [3]}, ...any further keys describing the action}
+      ]
+    }
+
+Loading validates shapes, units (gripper width in metres, 0..0.1; wrenches in N
+and N·m, not mN), finiteness and joint counts; any problem raises
+:class:`multiscope.errors.EpisodeError` with one line naming the file and the
+field, e.g. ``episode.json: actions[2].wrench.tool: NaN``. Files are written with
+Python's shortest round-trip float repr, so a save/load round trip is lossless and
+the same episode always gives the same bytes.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from multiscope.errors import ConfigError, EpisodeError
+
 ARMS = ("tool", "probe")
+EPISODE_FORMAT = "multiscope.episode"
+TRUTH_FORMAT = "multiscope.truth"
+VERSION = 1
+
+#: Plausibility bounds (units checks). A 3 N poke recorded in mN would be 3000.
+MAX_GRIPPER_WIDTH = 0.1  # m
+MAX_FORCE = 500.0  # N
+MAX_TORQUE = 100.0  # N·m
+MAX_JOINT_ABS = 2 * math.pi  # rad; degrees would exceed it
+MAX_POSITION_ABS = 10.0  # m, for truth points
 
 
 @dataclass
@@ -53,6 +102,12 @@ class Episode:
     def n_actions(self) -> int:
         return int(self.wrenches["tool"].shape[0])
 
+    def robot_config(self):
+        """The :class:`multiscope.robot.config.RobotConfig` this episode was recorded with."""
+        from multiscope.robot.config import RobotConfig
+
+        return RobotConfig.from_dict(self.robot, source="episode.robot")
+
 
 @dataclass
 class Truth:
@@ -71,3 +126,356 @@ class Truth:
     contact_points_E: dict[str, np.ndarray]
     forces_W: dict[str, np.ndarray]
     actions: list[dict] = field(default_factory=list)
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.contact_points_W.shape[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def _plain(value):
+    """numpy -> JSON-ready Python (floats as Python floats, arrays as nested lists)."""
+    if isinstance(value, np.ndarray):
+        return value.astype(float).tolist() if value.dtype.kind == "f" else value.tolist()
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _write_json(data: dict, path: str | Path) -> None:
+    path = Path(path)
+    text = json.dumps(data, indent=1, allow_nan=False, sort_keys=False) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def episode_to_dict(ep: Episode) -> dict:
+    """The JSON-ready form of an episode (see the module docstring for the layout)."""
+    actions = []
+    for i in range(ep.n_actions):
+        action = {
+            "joint_positions": {arm: _plain(ep.joint_positions[arm][i]) for arm in ARMS},
+            "gripper_width": {arm: float(ep.gripper_widths[arm][i]) for arm in ARMS},
+            "wrench": {arm: _plain(ep.wrenches[arm][i]) for arm in ARMS},
+        }
+        if ep.sensor_covariance:
+            action["sensor_covariance"] = {
+                arm: _plain(ep.sensor_covariance[arm][i]) for arm in ARMS if arm in ep.sensor_covariance
+            }
+        actions.append(action)
+    return {
+        "format": EPISODE_FORMAT,
+        "version": VERSION,
+        "source": ep.source,
+        "robot": _plain(ep.robot),
+        "objects": {
+            arm: {"name": ref.name, "mesh": ref.mesh, "scale": float(ref.scale)} for arm, ref in ep.objects.items()
+        },
+        "actions": actions,
+        "meta": _plain(ep.meta),
+    }
+
+
+def save_episode(ep: Episode, path: str | Path) -> None:
+    """Validate ``ep`` and write it to ``path`` as JSON (atomically: a temp file, then rename).
+
+    Raises:
+        EpisodeError: the episode would not load back (the message names the field).
+    """
+    data = episode_to_dict(ep)
+    episode_from_dict(data, source=Path(path).name)  # refuse to write what cannot be read back
+    _write_json(data, path)
+
+
+def truth_to_dict(truth: Truth) -> dict:
+    """The JSON-ready form of a truth record."""
+    actions = []
+    for i in range(truth.n_actions):
+        extra = _plain(truth.actions[i]) if i < len(truth.actions) else {}
+        action = {
+            "contact_point_W": _plain(truth.contact_points_W[i]),
+            "contact_point_E": {arm: _plain(truth.contact_points_E[arm][i]) for arm in ARMS},
+            "force_W": {arm: _plain(truth.forces_W[arm][i]) for arm in ARMS},
+        }
+        action.update({k: v for k, v in extra.items() if k not in action})
+        actions.append(action)
+    return {
+        "format": TRUTH_FORMAT,
+        "version": VERSION,
+        "poses": {arm: _plain(np.asarray(truth.poses[arm], dtype=float)) for arm in ARMS},
+        "actions": actions,
+    }
+
+
+def save_truth(truth: Truth, path: str | Path) -> None:
+    """Validate and write a truth record to ``path`` as JSON."""
+    data = truth_to_dict(truth)
+    truth_from_dict(data, source=Path(path).name)
+    _write_json(data, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading and validation
+
+
+class _Checker:
+    """Typed field access whose errors read ``<file>: <field path>: <problem>``."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, where: str, problem: str):
+        raise EpisodeError(f"{self.source}: {where}: {problem}")
+
+    def get(self, obj, key: str, where: str, kind=None):
+        if not isinstance(obj, dict):
+            self.fail(where or "(top level)", f"expected an object, got {type(obj).__name__}")
+        full = f"{where}.{key}" if where else key
+        if key not in obj:
+            self.fail(full, "missing")
+        value = obj[key]
+        if kind is not None and not isinstance(value, kind):
+            names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            self.fail(full, f"expected {names}, got {type(value).__name__} {_short(value)}")
+        return value
+
+    def array(self, value, where: str, shape: tuple[int, ...]) -> np.ndarray:
+        """A float array of exactly ``shape``; rejects strings, booleans, nulls, NaN and inf."""
+        if not _is_numeric_tree(value):
+            self.fail(where, f"expected numbers of shape {list(shape)}, got {_short(value)}")
+        arr = np.asarray(value, dtype=float) if isinstance(value, (list, int, float)) else None
+        if arr is None or arr.dtype == object:
+            self.fail(where, f"expected numbers of shape {list(shape)}, got {_short(value)}")
+        if arr.shape != shape:
+            self.fail(where, f"expected shape {list(shape)}, got {list(arr.shape)}")
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            label = "NaN" if np.isnan(arr[idx]) else "infinite"
+            sub = "".join(f"[{i}]" for i in idx)
+            self.fail(where, f"{label}" + (f" at {sub}" if sub else ""))
+        return arr
+
+    def number(self, value, where: str) -> float:
+        return float(self.array(value, where, ()))
+
+
+def _is_numeric_tree(value) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, (int, float)):
+        return True
+    if isinstance(value, list):
+        return all(_is_numeric_tree(v) for v in value)
+    return False
+
+
+def _short(value, limit: int = 40) -> str:
+    text = json.dumps(value) if not isinstance(value, float) or math.isfinite(value) else str(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _read_json(path: str | Path, what: str) -> tuple[dict, str]:
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise EpisodeError(f"{source}: {what} file not found") from None
+    except IsADirectoryError:
+        raise EpisodeError(f"{source}: is a folder, expected a {what} JSON file") from None
+    except UnicodeDecodeError:
+        raise EpisodeError(f"{source}: not a text file (expected {what} JSON)") from None
+    if not text.strip():
+        raise EpisodeError(f"{source}: empty file (expected {what} JSON)")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        hint = " (truncated?)" if exc.pos >= len(text.rstrip()) - 1 else ""
+        raise EpisodeError(
+            f"{source}: not valid JSON{hint}: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
+    return data, source
+
+
+def _check_header(c: _Checker, data, fmt: str) -> None:
+    if not isinstance(data, dict):
+        c.fail("(top level)", f"expected a JSON object, got {type(data).__name__}")
+    got = data.get("format")
+    if got != fmt:
+        c.fail("format", f"expected {fmt!r}, got {got!r}")
+    version = data.get("version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        c.fail("version", f"expected an integer, got {version!r}")
+    if version > VERSION:
+        c.fail("version", f"{version} is newer than this multiscope reads ({VERSION}); upgrade multiscope")
+    if version < 1:
+        c.fail("version", f"expected >= 1, got {version}")
+
+
+def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None = None) -> Episode:
+    """Validate a parsed episode JSON object and build the :class:`Episode`.
+
+    Raises:
+        EpisodeError: one line, ``<source>: <field>: <problem>``.
+    """
+    c = _Checker(source)
+    _check_header(c, data, EPISODE_FORMAT)
+    src = c.get(data, "source", "", str)
+    robot = c.get(data, "robot", "", dict)
+    from multiscope.robot.config import RobotConfig
+
+    try:
+        robot_config = RobotConfig.from_dict(robot, source=source, base_dir=base_dir)
+    except ConfigError as exc:
+        message = str(exc)
+        prefix = f"{source}: "
+        raise EpisodeError(f"{source}: robot." + (message[len(prefix):] if message.startswith(prefix) else message)) from None
+    n_joints = {arm: robot_config.arm(arm).n_dof for arm in ARMS}
+
+    objects_data = c.get(data, "objects", "", dict)
+    objects = {}
+    for arm in ARMS:
+        entry = c.get(objects_data, arm, "objects", dict)
+        name = c.get(entry, "name", f"objects.{arm}", str)
+        mesh = entry.get("mesh")
+        if mesh is not None and not isinstance(mesh, str):
+            c.fail(f"objects.{arm}.mesh", f"expected a path or null, got {_short(mesh)}")
+        scale = c.number(entry.get("scale", 1.0), f"objects.{arm}.scale")
+        if not scale > 0:
+            c.fail(f"objects.{arm}.scale", f"expected > 0, got {scale}")
+        objects[arm] = ObjectRef(name=name, mesh=mesh, scale=scale)
+
+    actions = c.get(data, "actions", "", list)
+    if not actions:
+        c.fail("actions", "empty (an episode needs at least one action)")
+    q = {arm: [] for arm in ARMS}
+    widths = {arm: [] for arm in ARMS}
+    wrenches = {arm: [] for arm in ARMS}
+    covs = {arm: [] for arm in ARMS}
+    has_cov = None
+    for i, action in enumerate(actions):
+        where = f"actions[{i}]"
+        if not isinstance(action, dict):
+            c.fail(where, f"expected an object, got {_short(action)}")
+        jp = c.get(action, "joint_positions", where, dict)
+        gw = c.get(action, "gripper_width", where, dict)
+        wr = c.get(action, "wrench", where, dict)
+        cov = action.get("sensor_covariance")
+        if has_cov is None:
+            has_cov = cov is not None
+        elif has_cov != (cov is not None):
+            c.fail(f"{where}.sensor_covariance", "present in some actions and not in others")
+        for arm in ARMS:
+            f = f"{where}.joint_positions.{arm}"
+            value = c.get(jp, arm, f"{where}.joint_positions")
+            if isinstance(value, list) and _is_numeric_tree(value) and len(value) != n_joints[arm]:
+                c.fail(f, f"expected {n_joints[arm]} joint positions, got {len(value)}")
+            qa = c.array(value, f, (n_joints[arm],))
+            if np.any(np.abs(qa) > MAX_JOINT_ABS):
+                c.fail(f, f"{qa.tolist()} exceeds 2*pi: joint positions must be radians")
+            q[arm].append(qa)
+
+            f = f"{where}.gripper_width.{arm}"
+            w = c.number(c.get(gw, arm, f"{where}.gripper_width"), f)
+            if not 0.0 <= w <= MAX_GRIPPER_WIDTH:
+                c.fail(f, f"{w} is not a gripper opening in metres (0..{MAX_GRIPPER_WIDTH})")
+            widths[arm].append(w)
+
+            f = f"{where}.wrench.{arm}"
+            g = c.array(c.get(wr, arm, f"{where}.wrench"), f, (6,))
+            force, torque = np.linalg.norm(g[:3]), np.linalg.norm(g[3:])
+            if force > MAX_FORCE:
+                c.fail(f, f"|F| = {force:.4g} exceeds {MAX_FORCE} N: forces must be newtons (not mN)")
+            if torque > MAX_TORQUE:
+                c.fail(f, f"|T| = {torque:.4g} exceeds {MAX_TORQUE} N·m: torques must be N·m (not N·mm)")
+            wrenches[arm].append(g)
+
+            if has_cov:
+                f = f"{where}.sensor_covariance.{arm}"
+                if not isinstance(cov, dict):
+                    c.fail(f"{where}.sensor_covariance", f"expected an object, got {_short(cov)}")
+                S = c.array(c.get(cov, arm, f"{where}.sensor_covariance"), f, (6, 6))
+                if not np.allclose(S, S.T, rtol=1e-9, atol=1e-15):
+                    c.fail(f, "not symmetric")
+                if np.linalg.eigvalsh(S).min() < -1e-12 * max(1.0, np.abs(S).max()):
+                    c.fail(f, "not positive semi-definite")
+                covs[arm].append(S)
+
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        c.fail("meta", f"expected an object, got {_short(meta)}")
+    return Episode(
+        robot=robot,
+        objects=objects,
+        joint_positions={arm: np.array(q[arm]) for arm in ARMS},
+        gripper_widths={arm: np.array(widths[arm]) for arm in ARMS},
+        wrenches={arm: np.array(wrenches[arm]) for arm in ARMS},
+        sensor_covariance={arm: np.array(covs[arm]) for arm in ARMS} if has_cov else {},
+        source=src,
+        meta=meta,
+    )
+
+
+def load_episode(path: str | Path) -> Episode:
+    """Read and validate an episode file.
+
+    Returns:
+        The :class:`Episode`; arrays are float64.
+    Raises:
+        EpisodeError: missing, truncated, mistyped, non-finite or implausible content,
+        in one line naming the file and the field.
+    """
+    data, source = _read_json(path, "episode")
+    return episode_from_dict(data, source=source, base_dir=Path(path).parent)
+
+
+def truth_from_dict(data, *, source: str = "<truth>") -> Truth:
+    """Validate a parsed truth JSON object and build the :class:`Truth`."""
+    c = _Checker(source)
+    _check_header(c, data, TRUTH_FORMAT)
+    poses_data = c.get(data, "poses", "", dict)
+    poses = {arm: c.array(c.get(poses_data, arm, "poses"), f"poses.{arm}", (3,)) for arm in ARMS}
+    actions = c.get(data, "actions", "", list)
+    points_W, points_E, forces, extras = [], {a: [] for a in ARMS}, {a: [] for a in ARMS}, []
+    for i, action in enumerate(actions):
+        where = f"actions[{i}]"
+        if not isinstance(action, dict):
+            c.fail(where, f"expected an object, got {_short(action)}")
+        p = c.array(c.get(action, "contact_point_W", where), f"{where}.contact_point_W", (3,))
+        if np.abs(p).max() > MAX_POSITION_ABS:
+            c.fail(f"{where}.contact_point_W", f"{p.tolist()} is beyond {MAX_POSITION_ABS} m: expected metres")
+        points_W.append(p)
+        pe = c.get(action, "contact_point_E", where, dict)
+        fw = c.get(action, "force_W", where, dict)
+        for arm in ARMS:
+            points_E[arm].append(c.array(c.get(pe, arm, f"{where}.contact_point_E"), f"{where}.contact_point_E.{arm}", (3,)))
+            f = c.array(c.get(fw, arm, f"{where}.force_W"), f"{where}.force_W.{arm}", (3,))
+            if np.linalg.norm(f) > MAX_FORCE:
+                c.fail(f"{where}.force_W.{arm}", f"|F| = {np.linalg.norm(f):.4g} exceeds {MAX_FORCE} N")
+            forces[arm].append(f)
+        extras.append({k: v for k, v in action.items() if k not in ("contact_point_W", "contact_point_E", "force_W")})
+    return Truth(
+        poses=poses,
+        contact_points_W=np.array(points_W).reshape(-1, 3),
+        contact_points_E={arm: np.array(points_E[arm]).reshape(-1, 3) for arm in ARMS},
+        forces_W={arm: np.array(forces[arm]).reshape(-1, 3) for arm in ARMS},
+        actions=extras,
+    )
+
+
+def load_truth(path: str | Path) -> Truth:
+    """Read and validate a truth file (see the module docstring); errors as for :func:`load_episode`."""
+    data, source = _read_json(path, "truth")
+    return truth_from_dict(data, source=source)

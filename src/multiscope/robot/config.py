@@ -1,0 +1,270 @@
+"""The robot description: two arms, each a URDF chain with a base pose in the world and an E frame.
+
+File format (JSON, ``"format": "multiscope.robot", "version": 1``)::
+
+    {
+      "format": "multiscope.robot", "version": 1, "name": "bimanual_panda",
+      "description": "...",
+      "arms": {
+        "tool":  {ARM}, "probe": {ARM}
+      }
+    }
+
+    ARM = {
+      "urdf": "panda.urdf",          # absolute, or relative to the config file's folder,
+                                     # else to multiscope/robot/data
+      "base_link": "panda_link0", "ee_link": "panda_hand",
+      "base_pose_W": {"xyz": [m, m, m], "rpy": [rad, rad, rad]},   # W_T_base
+      "ee_T_E":      {"xyz": [...],     "rpy": [...]},               # E in the ee link
+      "joint_names": [7 names, base to tip],
+      "finger_joint_names": [2 names],   # optional; each finger opens by width/2
+      "max_gripper_width": 0.08,          # m
+      "home": [7 joint positions, rad]
+    }
+
+Frames: W is the world (table) frame; ``W_T_base`` places an arm's URDF base link;
+E is the finger-pad centre of that arm's hand, y along the finger closing
+direction, z out through the fingertips (DESIGN.md). ``ArmConfig.fk(q)`` gives
+``W_T_E``; nothing here needs PyBullet.
+
+The default set-up (``robot/data/bimanual_panda.json``, :func:`load_robot_config`
+with no argument) is two Pandas on one table, bases 1.1 m apart on the world x axis,
+facing each other: the tool arm at x = -0.55 m presents the tool upright above the
+table centre, the probe arm at x = +0.55 m (yawed by pi) pokes it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from multiscope.errors import ConfigError
+from multiscope.robot.kinematics import SerialChain, xyz_rpy_to_matrix
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+DEFAULT_CONFIG_PATH = DATA_DIR / "bimanual_panda.json"
+FORMAT = "multiscope.robot"
+VERSION = 1
+ARMS = ("tool", "probe")
+
+
+def _vec(value, n: int, where: str, field_name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where}: {field_name}: expected {n} numbers, got {value!r}") from None
+    if arr.shape != (n,):
+        raise ConfigError(f"{where}: {field_name}: expected {n} numbers, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{where}: {field_name}: non-finite value in {arr.tolist()}")
+    return arr
+
+
+def _pose(value, where: str, field_name: str) -> np.ndarray:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: {field_name}: expected {{'xyz': [..], 'rpy': [..]}}, got {value!r}")
+    xyz = _vec(value.get("xyz", [0, 0, 0]), 3, where, f"{field_name}.xyz")
+    rpy = _vec(value.get("rpy", [0, 0, 0]), 3, where, f"{field_name}.rpy")
+    return xyz_rpy_to_matrix(xyz, rpy)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmConfig:
+    """One arm: URDF chain, base pose and E frame.
+
+    Attributes:
+        name: "tool" or "probe".
+        urdf_path: resolved URDF file.
+        base_link, ee_link: URDF link names bounding the chain.
+        W_T_base: ``(4, 4)`` base link pose in the world.
+        ee_T_E: ``(4, 4)`` E frame in the ee link.
+        joint_names: the 7 arm joints, base to tip.
+        finger_joint_names: the hand's finger joints (each at width/2).
+        max_gripper_width: metres.
+        home: ``(7,)`` rad, the arm's resting (for the tool arm: presentation) configuration.
+        raw: the arm's entry as read, for writing back into episodes.
+    """
+
+    name: str
+    urdf_path: Path
+    base_link: str
+    ee_link: str
+    W_T_base: np.ndarray
+    ee_T_E: np.ndarray
+    joint_names: tuple[str, ...]
+    finger_joint_names: tuple[str, ...]
+    max_gripper_width: float
+    home: np.ndarray
+    raw: dict = field(default_factory=dict)
+
+    @cached_property
+    def chain(self) -> SerialChain:
+        return SerialChain(self.urdf_path, self.base_link, self.ee_link)
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.joint_names)
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """``W_T_E`` ``(..., 4, 4)`` for joint positions ``q`` ``(..., 7)`` rad."""
+        return self.W_T_base @ self.chain.fk(q) @ self.ee_T_E
+
+    def fk_ee(self, q: np.ndarray) -> np.ndarray:
+        """``W_T_ee`` ``(..., 4, 4)``: the URDF ee link (``panda_hand``) in the world."""
+        return self.W_T_base @ self.chain.fk(q)
+
+    def jacobian(self, q: np.ndarray, E_T_point: np.ndarray | None = None) -> np.ndarray:
+        """Geometric Jacobian ``(..., 6, 7)`` ``[v; w]`` in W of E (or of a frame fixed in E).
+
+        Args:
+            q: ``(..., 7)`` rad.
+            E_T_point: ``(4, 4)`` frame (only its origin matters for ``v``) in E; E's origin if None.
+        """
+        ee_T_point = self.ee_T_E if E_T_point is None else self.ee_T_E @ E_T_point
+        J_base = self.chain.jacobian(q, ee_T_point)
+        R = self.W_T_base[:3, :3]
+        J = np.empty_like(J_base)
+        J[..., :3, :] = R @ J_base[..., :3, :]
+        J[..., 3:, :] = R @ J_base[..., 3:, :]
+        return J
+
+    def jacobian_E(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian ``(..., 6, 7)`` of E expressed in E (body Jacobian at E's origin)."""
+        J_W = self.jacobian(q)
+        R_WE = self.fk(q)[..., :3, :3]
+        R_EW = np.swapaxes(R_WE, -1, -2)
+        J = np.empty_like(J_W)
+        J[..., :3, :] = R_EW @ J_W[..., :3, :]
+        J[..., 3:, :] = R_EW @ J_W[..., 3:, :]
+        return J
+
+
+@dataclass(frozen=True, eq=False)
+class RobotConfig:
+    """Both arms of the bimanual set-up. ``raw`` is the whole description as a plain dict."""
+
+    name: str
+    arms: dict[str, ArmConfig]
+    raw: dict
+    source: str = "<dict>"
+
+    def arm(self, name: str) -> ArmConfig:
+        """The arm keyed ``"tool"`` or ``"probe"``."""
+        try:
+            return self.arms[name]
+        except KeyError:
+            raise ConfigError(f"{self.source}: no arm {name!r}; arms are {sorted(self.arms)}") from None
+
+    def to_dict(self) -> dict:
+        """A JSON-ready copy of the description (what episodes store under ``"robot"``)."""
+        return json.loads(json.dumps(self.raw))
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "<dict>", base_dir: Path | None = None) -> "RobotConfig":
+        """Validate and build a config; ``source`` names the file in errors.
+
+        Raises:
+            ConfigError: naming ``source`` and the field, e.g. ``arms.probe.home``.
+        """
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a JSON object, got {type(data).__name__}")
+        if data.get("format", FORMAT) != FORMAT:
+            raise ConfigError(f"{source}: format: expected {FORMAT!r}, got {data.get('format')!r}")
+        if data.get("version", VERSION) != VERSION:
+            raise ConfigError(f"{source}: version: expected {VERSION}, got {data.get('version')!r}")
+        arms_data = data.get("arms")
+        if not isinstance(arms_data, dict):
+            raise ConfigError(f"{source}: arms: expected an object with 'tool' and 'probe'")
+        arms = {}
+        for arm_name in ARMS:
+            if arm_name not in arms_data:
+                raise ConfigError(f"{source}: arms.{arm_name}: missing")
+            arms[arm_name] = _arm_from_dict(arm_name, arms_data[arm_name], source, base_dir)
+        return cls(name=str(data.get("name", "robot")), arms=arms, raw=data, source=source)
+
+
+def _resolve_urdf(value, where: str, field_name: str, base_dir: Path | None) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where}: {field_name}: expected a URDF path, got {value!r}")
+    path = Path(value)
+    candidates = [path] if path.is_absolute() else ([base_dir / path] if base_dir else []) + [DATA_DIR / path]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"{where}: {field_name}: URDF {value!r} not found (looked in {[str(c) for c in candidates]})")
+
+
+def _arm_from_dict(name: str, d, source: str, base_dir: Path | None) -> ArmConfig:
+    prefix = f"arms.{name}"
+    if not isinstance(d, dict):
+        raise ConfigError(f"{source}: {prefix}: expected an object, got {d!r}")
+    for key in ("urdf", "base_link", "ee_link", "joint_names", "home"):
+        if key not in d:
+            raise ConfigError(f"{source}: {prefix}.{key}: missing")
+    urdf_path = _resolve_urdf(d["urdf"], source, f"{prefix}.urdf", base_dir)
+    joint_names = d["joint_names"]
+    if not (isinstance(joint_names, list) and all(isinstance(j, str) for j in joint_names)):
+        raise ConfigError(f"{source}: {prefix}.joint_names: expected a list of names, got {joint_names!r}")
+    finger_names = d.get("finger_joint_names", [])
+    if not (isinstance(finger_names, list) and all(isinstance(j, str) for j in finger_names)):
+        raise ConfigError(f"{source}: {prefix}.finger_joint_names: expected a list of names")
+    max_width = d.get("max_gripper_width", 0.08)
+    if not isinstance(max_width, (int, float)) or not 0 < max_width <= 0.1:
+        raise ConfigError(f"{source}: {prefix}.max_gripper_width: expected metres in (0, 0.1], got {max_width!r}")
+    arm = ArmConfig(
+        name=name,
+        urdf_path=urdf_path,
+        base_link=str(d["base_link"]),
+        ee_link=str(d["ee_link"]),
+        W_T_base=_pose(d.get("base_pose_W", {}), source, f"{prefix}.base_pose_W"),
+        ee_T_E=_pose(d.get("ee_T_E", {}), source, f"{prefix}.ee_T_E"),
+        joint_names=tuple(joint_names),
+        finger_joint_names=tuple(finger_names),
+        max_gripper_width=float(max_width),
+        home=_vec(d["home"], len(joint_names), source, f"{prefix}.home"),
+        raw=d,
+    )
+    chain = arm.chain  # parses the URDF: errors name the URDF file
+    if chain.joint_names != arm.joint_names:
+        raise ConfigError(
+            f"{source}: {prefix}.joint_names: {list(arm.joint_names)} do not match the URDF chain "
+            f"{chain.base_link} -> {chain.tip_link}: {list(chain.joint_names)}"
+        )
+    if np.any(arm.home < chain.lower) or np.any(arm.home > chain.upper):
+        raise ConfigError(f"{source}: {prefix}.home: {arm.home.tolist()} outside the URDF joint limits")
+    return arm
+
+
+_CACHE: dict[str, RobotConfig] = {}
+
+
+def load_robot_config(path: str | Path | None = None) -> RobotConfig:
+    """Read and validate a robot description (the default bimanual Panda set-up if ``path`` is None).
+
+    Raises:
+        ConfigError: missing file, bad JSON, or a bad field (the message names both).
+    """
+    path = Path(path) if path is not None else DEFAULT_CONFIG_PATH
+    key = str(path.resolve())
+    if key in _CACHE:
+        return _CACHE[key]
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: robot config file not found") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    config = RobotConfig.from_dict(data, source=path.name, base_dir=path.parent)
+    _CACHE[key] = config
+    return config
+
+
+def robot_from_episode_dict(data: dict, *, source: str, base_dir: Path | None = None) -> RobotConfig:
+    """Build the config stored in an episode's ``"robot"`` field (errors name the episode file)."""
+    return RobotConfig.from_dict(data, source=source, base_dir=base_dir)
