@@ -1,0 +1,458 @@
+"""The batched contact-wrench QP: CPFGrasp's measurement-model kernel.
+
+For a contact-location particle (CLP) at ``r`` (metres, in the end-effector
+frame E) with a linearised friction cone ``D = [d_1 .. d_n]`` (unit force
+directions in E), the contact force is ``f = D alpha, alpha >= 0`` and the wrench
+it puts on the hand (at E's origin, in E) is ``B alpha`` with
+``B = [D; [r]x D]`` (6 x n). Given a measured wrench ``Gamma = [F; T]``
+(N, N*m) and a whitening matrix ``W = Sigma_m^(-1/2)`` the kernel solves,
+for every CLP at once::
+
+    min_alpha  1/2 || W (B alpha - Gamma) ||^2     s.t.  alpha >= 0.
+
+``B`` has rank <= 3 (a point force has three dimensions), so this n-variable
+NNLS is degenerate. It is solved *exactly* in force space instead: with
+``A(r) = [I; [r]x]`` (6 x 3), ``M = A^T W^T W A`` (3 x 3, positive definite)
+and ``b = A^T W^T W Gamma``, minimise ``1/2 f^T M f - b^T f`` over the polyhedral
+cone ``K = cone(d_1 .. d_n)``. With the Cholesky factor ``M = L L^T`` and
+``g = L^T f`` this is the Euclidean projection of ``c = L^-1 b`` onto the cone
+spanned by ``e_i = L^T d_i``. Its optimum is the best *feasible* point among
+
+* the unconstrained optimum ``f* = M^-1 b`` (feasible when it lies in K),
+* the optimum on each 2-D face ``span(d_i, d_i+1)`` (feasible when both
+  coefficients are >= 0),
+* the optimum on each ray ``d_i`` (coefficient clipped at 0, so always
+  feasible; a clipped ray is the origin).
+
+Each candidate is a closed form (a 2 x 2 or 1 x 1 solve), so the kernel has no
+iterations and no tolerances, and vectorises over problems (a fixed loop over
+chunks, none over problems). The optimal force is unique (``M`` is positive
+definite); ``alpha`` is not when the optimum is interior, and is then fixed by a
+documented decomposition (:func:`solve_contact_wrench`). The loss is computed
+from the residual of the returned ``alpha``, never from a difference of
+objective values, because it goes into an exponential.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "ContactSolution",
+    "friction_cone_generators",
+    "solve_contact_wrench",
+]
+
+#: Problems per chunk: the kernel's temporaries for one chunk stay in cache.
+DEFAULT_CHUNK_SIZE = 4096
+
+
+@dataclass(frozen=True)
+class ContactSolution:
+    """The solution of N contact-wrench QPs (all in the E frame, SI units).
+
+    Attributes:
+        alpha: ``(N, n_fc)`` non-negative generator coefficients (newtons per
+            unit generator).
+        force: ``(N, 3)`` contact force on the object, ``D alpha`` (N).
+        predicted_wrench: ``(N, 6)`` wrench ``B alpha = [f; r x f]`` at E's
+            origin (N, N*m).
+        loss: ``(N,)`` ``1/2 ||W (B alpha - Gamma)||^2`` (dimensionless after
+            whitening; with ``W = I``, in N^2 mixed with (N*m)^2).
+    """
+
+    alpha: np.ndarray
+    force: np.ndarray
+    predicted_wrench: np.ndarray
+    loss: np.ndarray
+
+
+# --------------------------------------------------------------------------
+# Input checking
+# --------------------------------------------------------------------------
+
+
+def _as_float_array(name: str, value, shapes: tuple[tuple, ...]) -> np.ndarray:
+    """``value`` as a float64 array of one of ``shapes`` (``None`` = any size), finite."""
+    arr = np.asarray(value, dtype=np.float64)
+    for shape in shapes:
+        if arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape)):
+            break
+    else:
+        wanted = " or ".join(str(tuple("N" if s is None else s for s in sh)) for sh in shapes)
+        raise ValueError(f"{name}: expected shape {wanted}, got {arr.shape}")
+    _check_finite(name, arr)
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    # A finite sum proves every entry finite; only if it is not (NaN, inf, or
+    # an overflow of huge finite values) do we look entry by entry.
+    if arr.size and not np.isfinite(arr.sum()):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            where = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(f"{name}: non-finite value {arr[where]!r} at index {where}")
+
+
+# --------------------------------------------------------------------------
+# Friction cones
+# --------------------------------------------------------------------------
+
+
+def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal tangents ``(t1, t2)`` with ``t1 x t2 = n`` for unit ``n`` ``(N, 3)``.
+
+    Branchless construction of Duff et al., "Building an Orthonormal Basis,
+    Revisited" (JCGT 2017): exact for every unit normal, no near-parallel
+    helper axis to fail on.
+    """
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.where(nz >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    t1 = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
+    t2 = np.stack([b, sign + ny * ny * a, -ny], axis=1)
+    return t1, t2
+
+
+def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -> np.ndarray:
+    """Unit edges of the linearised (pyramidal) friction cone at each contact.
+
+    Args:
+        inward_normals: ``(N, 3)`` contact normals pointing into the object
+            (any frame; normalised here, must be non-zero).
+        mu: Coulomb friction coefficient, ``> 0``; the pyramid's edges lie on
+            the circular cone of half-angle ``atan(mu)`` (an inscribed pyramid).
+        n_fc: number of edges, ``>= 3``.
+
+    Returns:
+        ``D`` of shape ``(N, n_fc, 3)``, in the normals' frame:
+        ``d_k = cos(b) n + sin(b) (cos(phi_k) t1 + sin(phi_k) t2)`` with
+        ``b = atan(mu)``, ``phi_k = 2 pi k / n_fc`` and ``(t1, t2, n)`` a
+        right-handed orthonormal frame. Edges are in counter-clockwise order
+        seen from the tip of ``n`` looking back, so consecutive pairs
+        ``(d_k, d_k+1 mod n_fc)`` span the cone's faces and ``d_k x d_k+1``
+        points into the cone.
+    """
+    normals = _as_float_array("inward_normals", inward_normals, ((None, 3),))
+    mu = float(mu)
+    if not np.isfinite(mu) or mu <= 0.0:
+        raise ValueError(f"mu: expected a finite friction coefficient > 0, got {mu}")
+    if int(n_fc) != n_fc or n_fc < 3:
+        raise ValueError(f"n_fc: expected an integer >= 3, got {n_fc}")
+    n_fc = int(n_fc)
+    norms = np.linalg.norm(normals, axis=1)
+    if normals.shape[0] and not np.all(norms > 0.0):
+        i = int(np.argmin(norms))
+        raise ValueError(f"inward_normals: row {i} has zero length")
+    n = normals / norms[:, None] if normals.shape[0] else normals
+    t1, t2 = _tangent_basis(n)
+    cos_b = 1.0 / np.sqrt(1.0 + mu * mu)
+    sin_b = mu * cos_b
+    phi = 2.0 * np.pi * np.arange(n_fc) / n_fc
+    ct, st = sin_b * np.cos(phi), sin_b * np.sin(phi)
+    D = (
+        cos_b * n[:, None, :]
+        + ct[None, :, None] * t1[:, None, :]
+        + st[None, :, None] * t2[:, None, :]
+    )
+    # Renormalise away the last ulp so the generators are unit to rounding.
+    D /= np.linalg.norm(D, axis=2, keepdims=True)
+    return D
+
+
+# --------------------------------------------------------------------------
+# The QP
+# --------------------------------------------------------------------------
+
+
+def _metric_coefficients(P: np.ndarray) -> np.ndarray:
+    """``C`` ``(10, 6)`` with ``M6(r) = phi(r) @ C`` for a shared precision ``P = W^T W``.
+
+    ``M(r) = A(r)^T P A(r)`` is quadratic in ``r``; ``phi(r) = (1, r1, r2, r3,
+    r1^2, r2^2, r3^2, r1 r2, r1 r3, r2 r3)`` and ``M6 = (M11, M22, M33, M12,
+    M13, M23)``.
+    """
+    A0 = np.vstack([np.eye(3), np.zeros((3, 3))])
+    Aa = []
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = 1.0
+        Aa.append(np.vstack([np.zeros((3, 3)), _skew(e)]))
+    mats = [A0.T @ P @ A0]
+    mats += [A0.T @ P @ Aa[a] + Aa[a].T @ P @ A0 for a in range(3)]
+    mats += [Aa[a].T @ P @ Aa[a] for a in range(3)]
+    mats += [Aa[a].T @ P @ Aa[b] + Aa[b].T @ P @ Aa[a] for a, b in ((0, 1), (0, 2), (1, 2))]
+    iu = ([0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2])
+    return np.array([m[iu] for m in mats])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _monomials(r: np.ndarray) -> np.ndarray:
+    """``phi(r)`` ``(k, 10)`` for points ``(k, 3)`` (see :func:`_metric_coefficients`)."""
+    k = r.shape[0]
+    phi = np.empty((k, 10))
+    phi[:, 0] = 1.0
+    phi[:, 1:4] = r
+    np.multiply(r, r, out=phi[:, 4:7])
+    np.multiply(r[:, 0], r[:, 1], out=phi[:, 7])
+    np.multiply(r[:, 0], r[:, 2], out=phi[:, 8])
+    np.multiply(r[:, 1], r[:, 2], out=phi[:, 9])
+    return phi
+
+
+def _cross_cols(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+def _solve_chunk(r, D, gamma, W, P, coef, out_alpha, out_force, out_wrench, out_loss):
+    """Solve one chunk of ``k`` problems, writing into the ``out_*`` views.
+
+    ``r`` (k, 3); ``D`` (k, n, 3); ``gamma`` (6,) or (k, 6); ``W`` None, (6, 6)
+    or (k, 6, 6); ``P`` the shared precision ``W^T W`` (or None); ``coef`` the
+    shared metric coefficients (or None when ``W`` is per problem).
+    """
+    k, n = D.shape[0], D.shape[1]
+    rows = np.arange(k)
+    nxt = np.r_[1:n, 0]
+
+    # Metric M = A^T P A (6 unique entries) and linear term b = A^T P Gamma.
+    if W is None or W.ndim == 2:
+        m11, m22, m33, m12, m13, m23 = (_monomials(r) @ coef).T
+        p = gamma @ P if P is not None else gamma  # P symmetric
+        if p.ndim == 1:
+            p = p[None, :]
+        bx, by, bz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], p[:, 3], p[:, 4], p[:, 5])
+        # b = p_top + [r]x^T p_bot = p_top - r x p_bot
+        bx = p[:, 0] - bx
+        by = p[:, 1] - by
+        bz = p[:, 2] - bz
+    else:
+        A = np.zeros((k, 6, 3))
+        A[:, 0, 0] = A[:, 1, 1] = A[:, 2, 2] = 1.0
+        A[:, 3, 1], A[:, 3, 2] = -r[:, 2], r[:, 1]
+        A[:, 4, 0], A[:, 4, 2] = r[:, 2], -r[:, 0]
+        A[:, 5, 0], A[:, 5, 1] = -r[:, 1], r[:, 0]
+        WA = np.einsum("kij,kjl->kil", W, A)
+        Mfull = np.einsum("kji,kjl->kil", WA, WA)
+        g_w = np.einsum("kij,kj->ki", W, np.broadcast_to(gamma, (k, 6)))
+        bvec = np.einsum("kji,kj->ki", WA, g_w)
+        m11, m22, m33 = Mfull[:, 0, 0], Mfull[:, 1, 1], Mfull[:, 2, 2]
+        m12, m13, m23 = Mfull[:, 0, 1], Mfull[:, 0, 2], Mfull[:, 1, 2]
+        bx, by, bz = bvec[:, 0], bvec[:, 1], bvec[:, 2]
+
+    # Cholesky M = L L^T.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        l11 = np.sqrt(m11)
+        l21 = m12 / l11
+        l31 = m13 / l11
+        l22 = np.sqrt(m22 - l21 * l21)
+        l32 = (m23 - l31 * l21) / l22
+        l33 = np.sqrt(m33 - l31 * l31 - l32 * l32)
+    pivots_ok = np.isfinite(l33) & (l11 > 0) & (l22 > 0) & (l33 > 0)
+    if not np.all(pivots_ok):
+        raise ValueError(
+            "whitening: W A(r) must have full column rank (W nonsingular), "
+            f"got a singular metric for {int(np.sum(~pivots_ok))} problem(s)"
+        )
+    # c = L^-1 b, f* = L^-T c (the unconstrained optimum).
+    c1 = bx / l11
+    c2 = (by - l21 * c1) / l22
+    c3 = (bz - l31 * c1 - l32 * c2) / l33
+    fs3 = c3 / l33
+    fs2 = (c2 - l32 * fs3) / l22
+    fs1 = (c1 - l21 * fs2 - l31 * fs3) / l11
+
+    dx, dy, dz = D[:, :, 0], D[:, :, 1], D[:, :, 2]
+    # Whitened generators e_i = L^T d_i.
+    ex = l11[:, None] * dx + l21[:, None] * dy + l31[:, None] * dz
+    ey = l22[:, None] * dy + l32[:, None] * dz
+    ez = l33[:, None] * dz
+    exn, eyn, ezn = ex[:, nxt], ey[:, nxt], ez[:, nxt]
+    g_ii = ex * ex + ey * ey + ez * ez
+    g_jj = g_ii[:, nxt]
+    g_ij = ex * exn + ey * eyn + ez * ezn
+    h_i = c1[:, None] * ex + c2[:, None] * ey + c3[:, None] * ez  # = d_i . b
+    h_j = h_i[:, nxt]
+
+    # Faces: 2x2 normal equations, coefficients (na, nb) / det.
+    det = g_ii * g_jj - g_ij * g_ij
+    na = g_jj * h_i - g_ij * h_j
+    nb = g_ii * h_j - g_ij * h_i
+    face_ok = (na >= 0.0) & (nb >= 0.0)
+    v_face = np.where(face_ok, -0.5 * (na * h_i + nb * h_j) / det, np.inf)
+    # Rays (clipped at 0: includes the origin).
+    h_pos = np.maximum(h_i, 0.0)
+    t_ray = h_pos / g_ii
+    v_ray = -0.5 * h_pos * t_ray
+
+    # Interior: f* in K iff it is on the inner side of every face plane.
+    dxn, dyn, dzn = dx[:, nxt], dy[:, nxt], dz[:, nxt]
+    mx, my, mz = _cross_cols(dx, dy, dz, dxn, dyn, dzn)  # face normals d_i x d_i+1
+    orient = np.sign(mx[:, 0] * dx[:, 2 % n] + my[:, 0] * dy[:, 2 % n] + mz[:, 0] * dz[:, 2 % n])
+    side = mx * fs1[:, None] + my * fs2[:, None] + mz * fs3[:, None]
+    inside = np.all(side * orient[:, None] >= 0.0, axis=1)
+
+    # Best boundary candidate.
+    v_all = np.concatenate([v_face, v_ray], axis=1)
+    best = np.argmin(v_all, axis=1)
+    alpha = out_alpha
+    alpha[...] = 0.0
+    is_face = best < n
+    fr = rows[is_face]
+    fj = best[is_face]
+    inv = 1.0 / det[fr, fj]
+    alpha[fr, fj] = na[fr, fj] * inv
+    alpha[fr, nxt[fj]] = nb[fr, fj] * inv
+    rr = rows[~is_face]
+    rj = best[~is_face] - n
+    alpha[rr, rj] = t_ray[rr, rj]
+
+    # Interior optimum: fixed decomposition. With s = sum_i d_i (strictly
+    # inside K), walk from f* away from s until the first face plane:
+    # f* = t s + a d_j + b d_j+1, so alpha = t (1, .., 1) + a e_j + b e_j+1.
+    ir = rows[inside]
+    if ir.size:
+        alpha[ir] = 0.0
+        sx, sy, sz = dx[ir].sum(1), dy[ir].sum(1), dz[ir].sum(1)
+        fx, fy, fz = fs1[ir], fs2[ir], fs3[ir]
+        mxi, myi, mzi = mx[ir], my[ir], mz[ir]
+        ms = mxi * sx[:, None] + myi * sy[:, None] + mzi * sz[:, None]
+        mf = side[ir]
+        ratio = mf / ms
+        j = np.argmin(ratio, axis=1)
+        loc = np.arange(ir.size)
+        t = np.maximum(ratio[loc, j], 0.0)
+        px, py, pz = fx - t * sx, fy - t * sy, fz - t * sz
+        ajx, ajy, ajz = dx[ir, j], dy[ir, j], dz[ir, j]
+        jn = nxt[j]
+        bjx, bjy, bjz = dx[ir, jn], dy[ir, jn], dz[ir, jn]
+        mjx, mjy, mjz = mxi[loc, j], myi[loc, j], mzi[loc, j]
+        mm = mjx * mjx + mjy * mjy + mjz * mjz
+        qx, qy, qz = _cross_cols(px, py, pz, bjx, bjy, bjz)
+        a = (qx * mjx + qy * mjy + qz * mjz) / mm
+        qx, qy, qz = _cross_cols(ajx, ajy, ajz, px, py, pz)
+        b = (qx * mjx + qy * mjy + qz * mjz) / mm
+        sub = np.repeat(t[:, None], n, axis=1)
+        sub[loc, j] += a
+        sub[loc, jn] += b
+        alpha[ir] = np.maximum(sub, 0.0)
+
+    # Force, predicted wrench and exact loss from the returned alpha.
+    fx = np.einsum("kn,kn->k", alpha, dx)
+    fy = np.einsum("kn,kn->k", alpha, dy)
+    fz = np.einsum("kn,kn->k", alpha, dz)
+    out_force[:, 0], out_force[:, 1], out_force[:, 2] = fx, fy, fz
+    tx, ty, tz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], fx, fy, fz)
+    out_wrench[:, 0:3] = out_force
+    out_wrench[:, 3], out_wrench[:, 4], out_wrench[:, 5] = tx, ty, tz
+    res = out_wrench - gamma
+    if W is None:
+        pass
+    elif W.ndim == 2:
+        res = res @ W.T
+    else:
+        res = np.einsum("kij,kj->ki", W, res)
+    out_loss[:] = 0.5 * np.einsum("ki,ki->k", res, res)
+
+
+def solve_contact_wrench(
+    points_E: np.ndarray,
+    generators: np.ndarray,
+    wrench_E: np.ndarray,
+    whitening: np.ndarray | None = None,
+    *,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    workers: int | None = 1,
+) -> ContactSolution:
+    """Solve N contact-wrench QPs ``min_a 1/2 ||W (B a - Gamma)||^2, a >= 0`` exactly.
+
+    ``B = [D; [r]x D]`` (6 x n_fc) per problem. Solved in force space (see the
+    module docstring): exact up to rounding, no iterations, no tolerances.
+
+    Args:
+        points_E: ``(N, 3)`` contact points ``r`` in E (m).
+        generators: ``(N, n_fc, 3)`` friction-cone edges in E, ``n_fc >= 3``,
+            in cyclic order around the cone (consecutive pairs span its faces;
+            either orientation), spanning a pointed convex cone — e.g. from
+            :func:`friction_cone_generators`. Not necessarily unit.
+        wrench_E: measured wrench ``Gamma = [F; T]`` at E's origin in E
+            (N, N*m): ``(6,)`` shared by all problems, or ``(N, 6)``.
+        whitening: ``W = Sigma_m^(-1/2)``: ``None`` (identity), ``(6, 6)``
+            shared, or ``(N, 6, 6)``. ``W A(r)`` must have full column rank
+            (true for any nonsingular ``W``).
+        chunk_size: problems per chunk (cache blocking; results do not depend
+            on it).
+        workers: threads over chunks (numpy releases the GIL); ``None`` = one
+            per CPU. Results do not depend on it.
+
+    Returns:
+        :class:`ContactSolution`. ``alpha >= 0`` always; ``force = D alpha`` and
+        ``predicted_wrench = B alpha`` are computed from the returned ``alpha``
+        and ``loss`` from that residual directly. When the optimum lies on a
+        face or ray, ``alpha`` has one or two non-zero entries. When it is
+        interior (then ``alpha`` is not unique), ``alpha = t 1 + a e_j + b
+        e_j+1`` with ``s = sum_i d_i``: ``t >= 0`` the largest step for which
+        ``f* - t s`` stays in K, and ``(a, b) >= 0`` the coordinates of that
+        point on the face ``(j, j+1)`` it reaches. A zero wrench gives
+        ``alpha = 0`` and loss 0; a wrench no cone force can push towards gives
+        ``alpha = 0`` and loss ``1/2 ||W Gamma||^2``. ``N = 0`` gives empty
+        arrays.
+
+    Raises:
+        ValueError: a bad shape, a non-finite entry (the message names the
+            argument), or a singular metric.
+    """
+    gens = _as_float_array("generators", generators, ((None, None, 3),))
+    N, n = gens.shape[0], gens.shape[1]
+    if n < 3:
+        raise ValueError(f"generators: expected n_fc >= 3 edges per cone, got shape {gens.shape}")
+    pts = _as_float_array("points_E", points_E, ((N, 3),))
+    gamma = _as_float_array("wrench_E", wrench_E, ((6,), (N, 6)))
+    W = None
+    if whitening is not None:
+        W = _as_float_array("whitening", whitening, ((6, 6), (N, 6, 6)))
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size: expected >= 1, got {chunk_size}")
+    chunk_size = int(chunk_size)
+
+    alpha = np.empty((N, n))
+    force = np.empty((N, 3))
+    wrench = np.empty((N, 6))
+    loss = np.empty((N,))
+    if N == 0:
+        return ContactSolution(alpha, force, wrench, loss)
+
+    if W is None or W.ndim == 2:
+        P = None if W is None else W.T @ W
+        coef = _metric_coefficients(np.eye(6) if P is None else P)
+    else:
+        P = coef = None
+
+    def run(lo: int) -> None:
+        hi = min(lo + chunk_size, N)
+        g = gamma if gamma.ndim == 1 else gamma[lo:hi]
+        w = W if (W is None or W.ndim == 2) else W[lo:hi]
+        _solve_chunk(
+            pts[lo:hi], gens[lo:hi], g, w, P, coef,
+            alpha[lo:hi], force[lo:hi], wrench[lo:hi], loss[lo:hi],
+        )
+
+    starts = range(0, N, chunk_size)
+    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if n_workers <= 1 or len(starts) == 1:
+        for lo in starts:
+            run(lo)
+    else:
+        with ThreadPoolExecutor(max_workers=min(n_workers, len(starts))) as pool:
+            for fut in [pool.submit(run, lo) for lo in starts]:
+                fut.result()
+    return ContactSolution(alpha, force, wrench, loss)

@@ -1,0 +1,84 @@
+"""Particle-filter resampling kernels (pure functions, filterpy-style).
+
+The kernels take weights and return indices; callers index their own particle
+arrays (``particles = particles[idx]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["log_normalize", "systematic_resample"]
+
+
+def log_normalize(log_w: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Normalised weights ``exp(log_w) / sum(exp(log_w))``, computed stably.
+
+    The maximum along ``axis`` is subtracted before exponentiating, so log
+    weights of any magnitude (e.g. ``-kappa * loss`` with large losses) neither
+    overflow nor all underflow to zero.
+
+    Args:
+        log_w: log weights (any shape, any additive constant); ``-inf`` marks a
+            zero weight.
+        axis: the axis along which the weights sum to one.
+
+    Returns:
+        Weights, same shape as ``log_w``, non-negative, summing to 1 along ``axis``.
+
+    Raises:
+        ValueError: a NaN or ``+inf`` entry, or a slice whose entries are all
+            ``-inf`` (no particle has any weight).
+    """
+    log_w = np.asarray(log_w, dtype=np.float64)
+    if np.isnan(log_w).any() or np.isposinf(log_w).any():
+        raise ValueError("log_w: expected finite values or -inf, got NaN or +inf")
+    if log_w.size == 0:
+        return np.zeros_like(log_w)
+    top = np.max(log_w, axis=axis, keepdims=True)
+    if np.isneginf(top).any():
+        raise ValueError("log_w: every entry of a slice is -inf (all weights zero)")
+    w = np.exp(log_w - top)
+    w /= np.sum(w, axis=axis, keepdims=True)
+    return w
+
+
+def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling: one uniform draw, N evenly spaced positions.
+
+    Positions ``u_k = (u + k) / N`` for ``k = 0 .. N-1``, ``u ~ U[0, 1)``, are
+    looked up in the cumulative weights; index ``i`` is chosen for the
+    positions in ``[C_(i-1), C_i)``. Hence each index appears ``floor(N w_i)``
+    or ``ceil(N w_i)`` times (up to the rounding of the cumulative sum), its
+    expected count is ``N w_i``, and a zero-weight index never appears. (SCOPE's
+    public code stepped its positions off by one, skewing these counts.)
+
+    Args:
+        weights: ``(N,)`` non-negative, finite, positive sum (normalised here).
+        rng: the random generator that draws ``u``.
+
+    Returns:
+        ``(N,)`` int64 indices into ``weights``, sorted ascending.
+
+    Raises:
+        ValueError: a bad shape, a negative or non-finite weight, or zero sum.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1:
+        raise ValueError(f"weights: expected shape (N,), got {w.shape}")
+    n = w.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if not np.all(np.isfinite(w)) or np.any(w < 0.0):
+        raise ValueError("weights: expected finite, non-negative values")
+    total = w.sum()
+    if not total > 0.0:
+        raise ValueError("weights: expected a positive sum, got 0")
+    cdf = np.cumsum(w / total)
+    # Close the cdf at exactly 1 from the last positive weight on, so rounding
+    # can neither run past the end nor select a trailing zero-weight index.
+    last = int(np.flatnonzero(w > 0.0)[-1])
+    cdf[last:] = 1.0
+    positions = (rng.random() + np.arange(n)) / n
+    idx = np.searchsorted(cdf, positions, side="right")
+    return np.minimum(idx, last).astype(np.int64)
