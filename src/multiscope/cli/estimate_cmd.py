@@ -1,5 +1,213 @@
-"""Subcommands (to be filled in)."""
+"""``multiscope trial``, ``multiscope estimate`` and ``multiscope evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from multiscope.errors import ConfigError, MultiscopeError
+from multiscope.estimator.config import EstimatorConfig, Losses, load_config
+
+ARMS = ("tool", "probe")
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected x,z,theta (m, m, rad)") from None
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected three finite numbers x,z,theta (m, m, rad)")
+    return values
+
+
+def _actions(text: str) -> str | int:
+    if text == "named":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'named' or a number of random actions") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("--actions: expected at least 1")
+    return n
+
+
+def _index_list(text: str) -> list[int]:
+    try:
+        values = [int(v) - 1 for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected action numbers like 1,2,3") from None
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError("--use-actions: action numbers start at 1")
+    return values
+
+
+def _config(args) -> EstimatorConfig:
+    config = load_config(args.config) if getattr(args, "config", None) else EstimatorConfig()
+    if getattr(args, "seed", None) is not None:
+        config.seed = args.seed
+    if getattr(args, "losses", None):
+        config.losses = Losses.from_letters(args.losses)
+    if getattr(args, "particles", None):
+        config.n_opp = args.particles
+    if getattr(args, "clp_init", None):
+        config.clp_init = args.clp_init
+    return config.validate()
+
+
+def _add_estimator_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="estimator configuration (YAML or JSON); see docs/estimator.md")
+    p.add_argument("--losses", help="losses to use, e.g. P+C+F (letters P, C, F, W, M) or 'full' (default)")
+    p.add_argument("--particles", type=int, help="object-pose particles per object (default from config)")
+    p.add_argument("--clp-init", choices=("faces", "random"), help="CLP initialisation (default: faces)")
+
+
+def _print_step(step: dict, n_total: int) -> None:
+    t, p = step["tool"], step["probe"]
+    flag = "  (memory dropout)" if step.get("memory_dropout") else ""
+    print(f"{step['action'] + 1:>3}/{n_total:<3} {step['name'][:18]:<18} "
+          f"{t['trans_err_cm']:7.2f} {t['rot_err_deg']:+8.2f} {p['trans_err_cm']:9.2f} {p['rot_err_deg']:+8.2f} "
+          f"{step['runtime_s']:7.2f}{flag}", flush=True)
+
+
+def cmd_trial(args) -> int:
+    from multiscope.experiments.trial import TrialSpec, run_trial
+
+    if args.offset is not None and args.random_offset:
+        raise ConfigError("--offset and --random-offset: give one or the other")
+    config = _config(args)
+    spec = TrialSpec(tool=args.tool, probe=args.probe, seed=args.seed, offset=args.offset,
+                     random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
+                     noise=args.noise)
+    print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {args.seed}, noise {100 * args.noise:g}%, "
+          f"losses {config.losses.letters()}", flush=True)
+    print(f"{'action':<8} {'':<18} {'tool cm':>7} {'tool deg':>8} {'probe cm':>9} {'probe deg':>8} {'time s':>7}")
+    state = {"n": None}
+
+    def on_action(i: int, step: dict) -> None:
+        _print_step(step, state["n"] or len(spec.use_actions or []) or 5)
+
+    record = run_trial(spec, config, on_action=on_action)
+    truth = record["truth"]
+    print("truth  tool  [x, z, θ] = "
+          f"[{100 * truth['tool'][0]:.2f} cm, {100 * truth['tool'][1]:.2f} cm, {np.rad2deg(truth['tool'][2]):.2f}°]   "
+          f"probe = [{100 * truth['probe'][0]:.2f} cm, {100 * truth['probe'][1]:.2f} cm, {np.rad2deg(truth['probe'][2]):.2f}°]")
+    f = record["final"]
+    print(f"final  tool {f['tool']['trans_err_cm']:.2f} cm {f['tool']['rot_err_deg']:+.2f}°   "
+          f"probe {f['probe']['trans_err_cm']:.2f} cm {f['probe']['rot_err_deg']:+.2f}°   "
+          f"({record['runtime_s']:.1f} s: simulate {record['timing_s']['simulate']:.1f} s, "
+          f"estimate {record['timing_s']['estimate']:.1f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(record, indent=1))
+        print(f"wrote {args.json}")
+    if args.picture:
+        from multiscope.experiments.plots import plot_trial
+
+        plot_trial(record, args.picture)
+        print(f"wrote {args.picture}")
+    return 0
+
+
+def cmd_estimate(args) -> int:
+    from multiscope.episode import load_episode
+    from multiscope.estimator.api import estimate_episode, estimate_to_dict
+    from multiscope.models import load_model
+
+    episode = load_episode(args.episode)
+    config = _config(args)
+    models = {}
+    for arm in ARMS:
+        ref = episode.objects[arm]
+        override = getattr(args, arm)
+        if override:
+            models[arm] = load_model(override)
+        elif ref.mesh:
+            mesh_path = Path(ref.mesh)
+            if not mesh_path.is_absolute():
+                mesh_path = Path(args.episode).parent / mesh_path
+            models[arm] = load_model(str(mesh_path), scale=ref.scale)
+        else:
+            models[arm] = load_model(ref.name)
+    print(f"{args.episode}: {episode.n_actions} actions, tool {models['tool'].name}, probe {models['probe'].name}")
+
+    def on_action(i, est):
+        t, p = est.poses["tool"], est.poses["probe"]
+        print(f"action {i + 1}: tool [{100 * t[0]:.2f} cm, {100 * t[1]:.2f} cm, {np.rad2deg(t[2]):.2f}°]  "
+              f"probe [{100 * p[0]:.2f} cm, {100 * p[1]:.2f} cm, {np.rad2deg(p[2]):.2f}°]  ({est.runtime_s:.1f} s)",
+              flush=True)
+
+    estimates, _ = estimate_episode(episode, models, config, actions=args.use_actions, on_action=on_action,
+                                    source=str(args.episode))
+    record = estimate_to_dict(estimates, config, args.use_actions)
+    record["episode"] = str(args.episode)
+    Path(args.out).write_text(json.dumps(record, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from multiscope.episode import load_truth
+    from multiscope.experiments.evaluate import pose_errors
+
+    try:
+        result = json.loads(Path(args.result).read_text())
+    except FileNotFoundError:
+        raise MultiscopeError(f"{args.result}: no such result file") from None
+    except json.JSONDecodeError as exc:
+        raise MultiscopeError(f"{args.result}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    if result.get("format") != "multiscope.estimate" or "steps" not in result:
+        raise MultiscopeError(f"{args.result}: format: expected a multiscope.estimate result")
+    truth = load_truth(args.truth)
+    rows = []
+    print(f"{'action':<7} {'tool cm':>8} {'tool deg':>9} {'probe cm':>9} {'probe deg':>9}")
+    for step in result["steps"]:
+        row = {"action": step["action"]}
+        for arm in ARMS:
+            trans, rot = pose_errors(np.asarray(step[arm]["estimate"]), np.asarray(truth.poses[arm]))
+            row[arm] = {"trans_err_cm": trans, "rot_err_deg": rot}
+        rows.append(row)
+        print(f"{row['action'] + 1:<7} {row['tool']['trans_err_cm']:8.2f} {row['tool']['rot_err_deg']:+9.2f} "
+              f"{row['probe']['trans_err_cm']:9.2f} {row['probe']['rot_err_deg']:+9.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"steps": rows, "final": rows[-1] if rows else None}, indent=1))
+    return 0
 
 
 def register(subparsers) -> None:
-    pass
+    p = subparsers.add_parser("trial", help="simulate a poking episode, estimate both poses, print the errors",
+                              description="Simulate, estimate and evaluate one MultiSCOPE trial.")
+    p.add_argument("--tool", default="wrench", help="built-in tool name or mesh file (default: wrench)")
+    p.add_argument("--probe", default="probe", help="built-in probe name or mesh file (default: probe)")
+    p.add_argument("--seed", type=int, default=0, help="seed for the simulation and the estimator (default 0)")
+    p.add_argument("--offset", type=_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad)")
+    p.add_argument("--random-offset", action="store_true", help="draw both true offsets from the whole prior")
+    p.add_argument("--actions", type=_actions, default="named", help="'named' (the tool's 5) or N random actions")
+    p.add_argument("--use-actions", type=_index_list, help="give the estimator only these actions, e.g. 1 or 1,3,5")
+    p.add_argument("--noise", type=float, default=0.0, help="wrench noise as a fraction of |F| and |T| (e.g. 0.05)")
+    p.add_argument("--json", type=Path, help="write the trial record here")
+    p.add_argument("--picture", type=Path, help="write the error picture (PNG) here")
+    _add_estimator_options(p)
+    p.set_defaults(func=cmd_trial)
+
+    p = subparsers.add_parser("estimate", help="estimate both in-hand poses from an episode file",
+                              description="Run MultiSCOPE on an episode (simulated or recorded).")
+    p.add_argument("episode", type=Path, help="episode.json")
+    p.add_argument("--out", type=Path, required=True, help="result JSON to write")
+    p.add_argument("--tool", help="override the episode's tool model (name or mesh)")
+    p.add_argument("--probe", help="override the episode's probe model (name or mesh)")
+    p.add_argument("--seed", type=int, default=0, help="estimator seed (default 0)")
+    p.add_argument("--use-actions", type=_index_list, help="use only these actions, e.g. 1,3,5")
+    _add_estimator_options(p)
+    p.set_defaults(func=cmd_estimate)
+
+    p = subparsers.add_parser("evaluate", help="compare an estimate with a truth file",
+                              description="Errors of a result (from `multiscope estimate`) against truth.json.")
+    p.add_argument("result", type=Path)
+    p.add_argument("truth", type=Path)
+    p.add_argument("--json", type=Path, help="write the errors as JSON")
+    p.set_defaults(func=cmd_evaluate)

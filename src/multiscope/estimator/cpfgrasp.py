@@ -1,0 +1,150 @@
+"""CPFGrasp: the contact-location particle filter for a grasped object, batched.
+
+For every object-pose particle (OPP) at once, a set of contact-location particles
+(CLPs) lives on the object's surface (indices into the surface samples). Each CLP
+is scored by how well a friction-cone force at that point explains the measured
+wrist wrench (the batched QP of :mod:`multiscope.estimator.cone_qp`), then
+resampled and moved to a nearby surface sample. Nothing here loops over
+particles in Python.
+
+Shapes: ``n`` OPPs, ``C`` CLPs per OPP. Frames: CLP indices are into the object
+frame O's samples; outputs are in the arm's end-effector frame E.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from multiscope.estimator.cone_qp import friction_cone_generators, solve_contact_wrench
+from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.geometry import ObjectGeometry
+from multiscope.estimator.resampling import log_normalize
+from multiscope.transforms import rotate_vectors, transform_points
+
+
+@dataclass(frozen=True)
+class ClpState:
+    """CPFGrasp's output for ``n`` OPPs with ``C`` CLPs each.
+
+    Attributes:
+        idx: ``(n, C)`` CLP sample indices (object frame O).
+        points_E: ``(n, C, 3)`` CLP positions in E (m).
+        forces_E: ``(n, C, 3)`` best friction-cone force at each CLP, in E (N), on the object.
+        loss: ``(n, C)`` measurement loss of each CLP (whitened, plus the friction-angle prior).
+        scores: ``(n, C)`` normalised weights ``s_i`` (rows sum to 1).
+        wrench_error: ``(n,)`` ``eps_Gamma = sum_i s_i |Gamma_i - Gamma_EE|`` (whitened norm), Eq. 4.
+    """
+
+    idx: np.ndarray
+    points_E: np.ndarray
+    forces_E: np.ndarray
+    loss: np.ndarray
+    scores: np.ndarray
+    wrench_error: np.ndarray
+
+
+def initial_clps(geometry: ObjectGeometry, n_opp: int, config: EstimatorConfig, rng: np.random.Generator,
+                 max_clp: int = 96) -> np.ndarray:
+    """CLP seeds ``(n_opp, C)``: ``n_face`` per segmented face, or uniformly at random.
+
+    With more faces than ``max_clp / n_face``, each OPP gets a random subset of the
+    faces (a different one per OPP), so every face is still seeded somewhere.
+    """
+    if config.clp_init == "random":
+        count = min(config.n_random_clp, len(geometry.points_O))
+        return rng.integers(0, len(geometry.points_O), size=(n_opp, count))
+    faces = geometry.faces
+    n_faces_per_opp = max(1, min(len(faces), max_clp // config.n_face))
+    if n_faces_per_opp == len(faces):
+        chosen = np.broadcast_to(np.arange(len(faces)), (n_opp, len(faces)))
+    else:
+        chosen = np.argsort(rng.random((n_opp, len(faces))), axis=1)[:, :n_faces_per_opp]
+    sizes = np.array([len(f) for f in faces])
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    flat = np.concatenate(faces)
+    face_of = np.repeat(chosen, config.n_face, axis=1)  # (n, C)
+    pick = (rng.random(face_of.shape) * sizes[face_of]).astype(np.int64)
+    return flat[offsets[face_of] + pick]
+
+
+def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling of every row of ``weights`` ``(n, C)`` at once -> column indices ``(n, C)``.
+
+    Rows must sum to 1. One uniform offset per row; the rows are laid end to end
+    (row ``k`` occupies ``[k, k+1)``) so a single ``searchsorted`` serves them all.
+    """
+    n, c = weights.shape
+    cum = np.cumsum(weights, axis=1)
+    cum[:, -1] = 1.0
+    rows = np.arange(n)[:, None]
+    positions = (rng.random((n, 1)) + np.arange(c)) / c
+    flat = np.searchsorted((cum + rows).ravel(), (positions + rows).ravel(), side="right")
+    return np.minimum(flat.reshape(n, c) - rows * c, c - 1)
+
+
+def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
+               whitening: np.ndarray, config: EstimatorConfig) -> ClpState:
+    """Evaluate the measurement model at the CLPs ``idx`` ``(n, C)`` under poses ``E_T_O`` ``(n, 4, 4)``."""
+    n, c = idx.shape
+    points_E = transform_points(E_T_O, geometry.points_O[idx])
+    inward_E = -rotate_vectors(E_T_O, geometry.normals_O[idx])
+    generators = friction_cone_generators(inward_E.reshape(-1, 3), config.mu, config.n_fc)
+    solution = solve_contact_wrench(points_E.reshape(-1, 3), generators, wrench_E, whitening)
+    loss = solution.loss.reshape(n, c)
+    forces_E = solution.force.reshape(n, c, 3)
+    if config.friction_angle_sigma_deg is not None:
+        norm = np.linalg.norm(forces_E, axis=-1)
+        cos = np.einsum("ncj,ncj->nc", forces_E, inward_E) / np.maximum(norm, 1e-12)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
+        angle = np.where(norm > 1e-9, angle, 0.0)
+        loss = loss + 0.5 * (angle / np.deg2rad(config.friction_angle_sigma_deg)) ** 2
+    scores = log_normalize(-config.kappa * loss, axis=1)
+    residual = solution.predicted_wrench.reshape(n, c, 6) - wrench_E
+    whitened = np.einsum("ij,ncj->nci", whitening, residual)
+    wrench_error = np.einsum("nc,nc->n", scores, np.linalg.norm(whitened, axis=-1))
+    return ClpState(idx, points_E, forces_E, loss, scores, wrench_error)
+
+
+def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
+             whitening: np.ndarray, config: EstimatorConfig, rng: np.random.Generator, steps: int) -> ClpState:
+    """Run ``steps`` CPFGrasp iterations for all OPPs at once.
+
+    Each iteration weights the CLPs by the measurement model, resamples each OPP's
+    CLPs systematically, and moves half of them to a random surface neighbour
+    (the motion model); the state returned is the last weighting, not resampled.
+
+    Args:
+        geometry: the object's samples and neighbour lists.
+        E_T_O: ``(n, 4, 4)`` OPP poses.
+        idx: ``(n, C)`` initial CLP indices (seeds or last step's CLPs).
+        wrench_E: ``(6,)`` measured external wrench ``[F; T]`` at E, in E.
+        whitening: ``(6, 6)`` ``Sigma_m^{-1/2}``.
+    """
+    state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config)
+    for _ in range(steps - 1):
+        cols = resample_rows(state.scores, rng)
+        idx = np.take_along_axis(state.idx, cols, axis=1)
+        move = rng.random(idx.shape) < 0.5
+        k = geometry.neighbors.shape[1]
+        moved = geometry.neighbors[idx, rng.integers(0, k, size=idx.shape)]
+        idx = np.where(move, moved, idx)
+        state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config)
+    return state
+
+
+def top_clps(state: ClpState, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``k`` best-scoring CLPs per OPP: points ``(n, k, 3)``, forces ``(n, k, 3)`` (E), renormalised scores ``(n, k)``."""
+    k = min(k, state.scores.shape[1])
+    order = np.argsort(-state.scores, axis=1)[:, :k]
+    scores = np.take_along_axis(state.scores, order, axis=1)
+    scores = scores / np.maximum(scores.sum(axis=1, keepdims=True), 1e-300)
+    points = np.take_along_axis(state.points_E, order[..., None], axis=1)
+    forces = np.take_along_axis(state.forces_E, order[..., None], axis=1)
+    return points, forces, scores
+
+
+def contact_estimate(state: ClpState) -> np.ndarray:
+    """Score-weighted mean contact point per OPP ``(n, 3)`` in E (Eq. 8 without the pair score)."""
+    return np.einsum("nc,ncj->nj", state.scores, state.points_E)

@@ -1,0 +1,61 @@
+"""Estimator-side view of an object model: arrays the filters index into.
+
+Kept apart from :mod:`multiscope.models` so the filters see plain arrays
+(surface samples, normals, neighbour lists for the CLP motion model, faces,
+the SDF) and nothing about how the model was built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from multiscope.models.object_model import ObjectModel, SignedDistance
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectGeometry:
+    """Surface samples and their neighbourhoods, in the object frame O.
+
+    Attributes:
+        name: the model's name.
+        points_O: ``(M, 3)`` surface samples (m).
+        normals_O: ``(M, 3)`` outward unit normals.
+        faces: segmentation faces, index arrays into ``points_O``.
+        neighbors: ``(M, K)`` indices of samples within the motion radius
+            (padded with the sample itself), for the CLP motion model.
+        sdf: the object-frame signed distance (negative inside).
+        grasp_width: gripper opening at the grasp (m).
+    """
+
+    name: str
+    points_O: np.ndarray
+    normals_O: np.ndarray
+    faces: tuple[np.ndarray, ...]
+    neighbors: np.ndarray
+    sdf: SignedDistance
+    grasp_width: float
+    tree: cKDTree
+
+    @classmethod
+    def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
+        points = np.ascontiguousarray(model.surface_points, dtype=float)
+        normals = np.ascontiguousarray(model.surface_normals, dtype=float)
+        tree = cKDTree(points)
+        k = min(max_neighbors, len(points))
+        dist, idx = tree.query(points, k=k)
+        idx = np.asarray(idx).reshape(len(points), k)
+        dist = np.asarray(dist).reshape(len(points), k)
+        # Neighbours outside the radius, or across a sharp edge (normals > 60 deg
+        # apart), are replaced by the point itself: CLPs slide along a face and
+        # only cross an edge where the surface turns gently.
+        same_side = np.einsum("mj,mkj->mk", normals, normals[idx]) > 0.5
+        keep = (dist <= motion_radius) & same_side
+        self_idx = np.broadcast_to(np.arange(len(points))[:, None], idx.shape)
+        neighbors = np.where(keep, idx, self_idx)
+        faces = tuple(np.asarray(f, dtype=np.int64) for f in model.faces if len(f) > 0)
+        if not faces:
+            faces = (np.arange(len(points)),)
+        return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree)

@@ -1,0 +1,83 @@
+"""The pair losses of SCOPE and MultiSCOPE (paper Eqs. 1-3, 5, 9) as pure array kernels.
+
+Every function is batched: over OPPs (``n``), over tool x probe OPP combinations
+(``(n_t, n_p)``), or over a list of pairs (``P``). Points and forces are in the
+world frame W unless a name says otherwise; distances in metres, forces in newtons.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multiscope.models.object_model import SignedDistance
+from multiscope.transforms import invert, transform_points
+
+
+def pairwise_contact_loss(points_t_W: np.ndarray, scores_t: np.ndarray,
+                          points_p_W: np.ndarray, scores_p: np.ndarray) -> np.ndarray:
+    """L_C (Eq. 2) for every tool x probe OPP combination.
+
+    ``sum_ab s_t,a s_p,b |r_t,a - r_p,b|``: tool CLPs ``(n_t, K, 3)`` with scores
+    ``(n_t, K)`` against probe CLPs ``(n_p, K, 3)`` with scores ``(n_p, K)`` -> ``(n_t, n_p)`` (m).
+    """
+    diff = points_t_W[:, None, :, None, :] - points_p_W[None, :, None, :, :]
+    dist = np.sqrt(np.einsum("tpabj,tpabj->tpab", diff, diff))
+    return np.einsum("ta,pb,tpab->tp", scores_t, scores_p, dist)
+
+
+def pairwise_force_loss(forces_t_W: np.ndarray, scores_t: np.ndarray,
+                        forces_p_W: np.ndarray, scores_p: np.ndarray) -> np.ndarray:
+    """L_F (Eq. 3): ``sum_ab s_t,a s_p,b |-w_t,a - w_p,b|`` -> ``(n_t, n_p)`` (N).
+
+    The contact forces on the two objects should be equal and opposite in W.
+    """
+    total = forces_t_W[:, None, :, None, :] + forces_p_W[None, :, None, :, :]
+    norm = np.sqrt(np.einsum("tpabj,tpabj->tpab", total, total))
+    return np.einsum("ta,pb,tpab->tp", scores_t, scores_p, norm)
+
+
+def penetration_counts(points_A_O: np.ndarray, O_T_A_in_B: np.ndarray, sdf_B: SignedDistance,
+                       depth: float) -> np.ndarray:
+    """Points of object A inside object B deeper than ``depth``, per pair (the N_pp of Eq. 1).
+
+    Args:
+        points_A_O: ``(P, Q, 3)`` points of A in A's object frame, per pair.
+        O_T_A_in_B: ``(P, 4, 4)`` pose of A's object frame in B's object frame, per pair.
+        sdf_B: B's object-frame signed distance (negative inside).
+        depth: penetration depth (m) beyond which a point counts.
+    Returns:
+        ``(P,)`` integer counts.
+    """
+    points_B = transform_points(O_T_A_in_B, points_A_O)
+    dist, _ = sdf_B(points_B.reshape(-1, 3))
+    return (dist.reshape(points_B.shape[:2]) < -depth).sum(axis=1)
+
+
+def penetration_loss(counts: np.ndarray, eps_pp: int) -> np.ndarray:
+    """L_P (Eq. 1): ``max(0, N_pp - eps_pp)``."""
+    return np.maximum(0, counts - eps_pp).astype(float)
+
+
+def wrench_loss(wrench_error: np.ndarray, error_min: float) -> np.ndarray:
+    """One object's part of L_Gamma (Eq. 5): ``eps_Gamma - eps_min`` per OPP ``(n,)``."""
+    return wrench_error - error_min
+
+
+def memory_loss(cloud_E: np.ndarray, cloud_weights: np.ndarray, E_T_O: np.ndarray,
+                sdf: SignedDistance) -> np.ndarray:
+    """One object's part of L_M (Eq. 9): weighted |SDF| of the contact cloud under each pose.
+
+    Args:
+        cloud_E: ``(Q, 3)`` earlier contact points, in this arm's E (the object does
+            not move in the hand between actions).
+        cloud_weights: ``(Q,)`` weights (each action's entries sum to 1).
+        E_T_O: ``(n, 4, 4)`` candidate poses.
+    Returns:
+        ``(n,)`` in metres; zeros when the cloud is empty.
+    """
+    n = E_T_O.shape[0]
+    if len(cloud_E) == 0:
+        return np.zeros(n)
+    points_O = transform_points(invert(E_T_O), np.broadcast_to(cloud_E, (n,) + cloud_E.shape))
+    dist, _ = sdf(points_O.reshape(-1, 3))
+    return np.abs(dist.reshape(n, -1)) @ cloud_weights

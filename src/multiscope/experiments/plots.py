@@ -1,0 +1,72 @@
+"""Pictures of a trial, in the style of the paper's Figs. 10 and 12.
+
+``plot_trial`` draws, for each object, the pose error of the particles (grey at
+initialisation, then after each action) in three planes: X-Z, X-theta, Z-theta
+(cm and degrees), with the estimate as a cross and the truth at the origin.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+ARMS = ("tool", "probe")
+PLANES = (("x", "z", 0, 1), ("x", "θ", 0, 2), ("z", "θ", 1, 2))
+PLANE_COLOURS = ("tab:red", "tab:green", "tab:blue")
+
+
+def _errors(particles: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    err = np.asarray(particles, dtype=float) - truth
+    return np.column_stack([err[:, 0] * 100, err[:, 1] * 100, np.rad2deg(err[:, 2])])
+
+
+def plot_trial(record: dict, path: str | Path) -> Path:
+    """Write the trial picture to ``path`` (PNG) and return the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = record["steps"]
+    cols = 1 + len(steps)
+    fig, axes = plt.subplots(6, cols, figsize=(2.3 * cols + 0.6, 13.5), squeeze=False)
+    limits = {"tool": (2.5, 17.0), "probe": (1.3, 11.0)}  # cm, deg (the priors, with a margin)
+    for block, arm in enumerate(ARMS):
+        truth = np.asarray(record["truth"][arm])
+        columns = [("init", np.asarray(record["initial"][arm]), None, None)]
+        for s in steps:
+            columns.append((s["name"], np.asarray(s[arm]["particles"]), np.asarray(s["weights"]), s[arm]))
+        lim_cm, lim_deg = limits[arm]
+        for c, (title, particles, weights, summary) in enumerate(columns):
+            err = _errors(particles, truth)
+            size = 6 if weights is None else 4 + 60 * weights / max(weights.max(), 1e-12)
+            for r, (a_name, b_name, i, j) in enumerate(PLANES):
+                ax = axes[3 * block + r, c]
+                colour = "0.55" if c == 0 else PLANE_COLOURS[r]
+                ax.scatter(err[:, i], err[:, j], s=size, c=colour, alpha=0.5, linewidths=0)
+                ax.axhline(0, color="k", lw=0.5)
+                ax.axvline(0, color="k", lw=0.5)
+                if summary is not None:
+                    est = _errors(np.asarray(summary["estimate"])[None], truth)[0]
+                    ax.plot(est[i], est[j], "kx", ms=7, mew=1.5)
+                ax.set_xlim(-lim_cm, lim_cm)
+                ax.set_ylim(*((-lim_cm, lim_cm) if j < 2 else (-lim_deg, lim_deg)))
+                ax.tick_params(labelsize=6)
+                if c == 0:
+                    unit_b = "deg" if j == 2 else "cm"
+                    ax.set_ylabel(f"{arm}\n{b_name} err ({unit_b})", fontsize=7)
+                if r == 2 or (r == 0 and block == 0):
+                    ax.set_xlabel(f"{a_name} err (cm)", fontsize=7)
+            head = axes[3 * block, c]
+            if summary is None:
+                head.set_title(f"{arm}: prior", fontsize=8)
+            else:
+                head.set_title(f"{title}\n{summary['trans_err_cm']:.2f} cm, {summary['rot_err_deg']:+.2f}°", fontsize=8)
+    fig.suptitle(f"MultiSCOPE trial: {record['tool']} + {record['probe']}, seed {record['seed']}, "
+                 f"noise {100 * record['noise']:.0f}%, losses {record['losses']}", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.98))
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,89 @@
+"""Each pair loss is zero (or minimal) at the truth and larger at a perturbed pose: hand-built cases."""
+
+import numpy as np
+import pytest
+
+from multiscope.estimator import losses as L
+from multiscope.transforms import invert, pose2d_to_matrix, transform_points
+
+
+class BoxSDF:
+    """Exact signed distance of an axis-aligned box centred at the origin (negative inside)."""
+
+    def __init__(self, half):
+        self.half = np.asarray(half, float)
+
+    def __call__(self, p):
+        q = np.abs(p) - self.half
+        outside = np.linalg.norm(np.maximum(q, 0), axis=1)
+        inside = np.minimum(q.max(axis=1), 0)
+        return outside + inside, np.zeros_like(p)
+
+
+def test_contact_loss_is_zero_when_clps_coincide_and_grows_with_distance():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(1, 4, 3))
+    s = np.full((1, 4), 0.25)
+    same = L.pairwise_contact_loss(pts[:, :1].repeat(4, 1), s, pts[:, :1].repeat(4, 1), s)
+    assert same.shape == (1, 1) and same[0, 0] == pytest.approx(0.0, abs=1e-12)
+    shifted = pts[:, :1].repeat(4, 1) + np.array([0.003, 0.0, 0.004])
+    assert L.pairwise_contact_loss(pts[:, :1].repeat(4, 1), s, shifted, s)[0, 0] == pytest.approx(0.005)
+
+
+def test_contact_loss_matches_a_direct_double_sum():
+    rng = np.random.default_rng(1)
+    pt, pp = rng.normal(size=(3, 5, 3)), rng.normal(size=(2, 5, 3))
+    st, sp = rng.dirichlet(np.ones(5), 3), rng.dirichlet(np.ones(5), 2)
+    got = L.pairwise_contact_loss(pt, st, pp, sp)
+    for i in range(3):
+        for j in range(2):
+            ref = sum(st[i, a] * sp[j, b] * np.linalg.norm(pt[i, a] - pp[j, b]) for a in range(5) for b in range(5))
+            assert got[i, j] == pytest.approx(ref, rel=1e-12)
+
+
+def test_force_loss_zero_for_equal_and_opposite_forces():
+    f = np.array([[[0.0, 0.0, 3.0]]])
+    s = np.ones((1, 1))
+    assert L.pairwise_force_loss(f, s, -f, s)[0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert L.pairwise_force_loss(f, s, f, s)[0, 0] == pytest.approx(6.0)
+    tilted = np.array([[[0.0, 3.0 * np.sin(0.1), -3.0 * np.cos(0.1)]]])
+    assert L.pairwise_force_loss(f, s, tilted, s)[0, 0] == pytest.approx(2 * 3.0 * np.sin(0.05))
+
+
+def test_penetration_counts_points_inside_the_other_object_only():
+    sdf = BoxSDF([0.01, 0.01, 0.01])
+    # A probe tip touching the box top face from above: no point inside.
+    probe_pts = np.array([[0.0, 0.0, 0.0105], [0.0, 0.0, 0.015], [0.0, 0.0, 0.019]])[None]
+    identity = np.eye(4)[None]
+    assert L.penetration_counts(probe_pts, identity, sdf, 0.001)[0] == 0
+    # The same probe pushed 5.5 mm into the box: only its tip is more than 1 mm deep.
+    pushed = pose2d_to_matrix(np.array([0.0, -0.0055, 0.0]))[None]
+    assert L.penetration_counts(probe_pts, pushed, sdf, 0.001)[0] == 1
+    deep = pose2d_to_matrix(np.array([0.0, -0.017, 0.0]))[None]
+    assert L.penetration_counts(probe_pts, deep, sdf, 0.001)[0] == 3
+    assert L.penetration_loss(np.array([0, 2, 5]), 2).tolist() == [0.0, 0.0, 3.0]
+
+
+def test_memory_loss_zero_at_truth_and_grows_with_offset():
+    sdf = BoxSDF([0.05, 0.005, 0.01])
+    true_pose = np.array([0.004, -0.003, np.deg2rad(5.0)])
+    # Contact points on the box surface (in O), seen in E through the true pose.
+    surface_O = np.array([[0.05, 0.0, 0.0], [0.0, 0.0, 0.01], [-0.02, 0.0, -0.01]])
+    cloud_E = transform_points(pose2d_to_matrix(true_pose), surface_O)
+    w = np.full(3, 1 / 3)
+    poses = np.array([true_pose, true_pose + [0.002, 0, 0], true_pose + [0, 0.004, 0], true_pose + [0, 0, 0.1]])
+    got = L.memory_loss(cloud_E, w, pose2d_to_matrix(poses), sdf)
+    assert got[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.all(got[1:] > 5e-4)
+    assert L.memory_loss(np.zeros((0, 3)), np.zeros(0), pose2d_to_matrix(poses), sdf).tolist() == [0.0] * 4
+
+
+def test_wrench_loss_is_relative_to_the_best_error():
+    eps = np.array([0.5, 0.2, 1.0])
+    assert L.wrench_loss(eps, eps.min()).tolist() == pytest.approx([0.3, 0.0, 0.8])
+
+
+def test_invert_is_consistent_with_transform_points():
+    T = pose2d_to_matrix(np.array([0.01, -0.02, 0.3]))
+    p = np.random.default_rng(2).normal(size=(5, 3))
+    assert np.allclose(transform_points(invert(T), transform_points(T, p)), p, atol=1e-14)
