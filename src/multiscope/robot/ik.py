@@ -23,12 +23,21 @@ def pose_error(W_T_actual: np.ndarray, W_T_target: np.ndarray) -> tuple[float, f
 
 def _twist_error(W_T_actual: np.ndarray, W_T_target: np.ndarray) -> np.ndarray:
     """``[dp; dw]`` (6,) in W that moves ``actual`` toward ``target`` (rotation as axis*angle)."""
-    from scipy.spatial.transform import Rotation
-
     dp = W_T_target[:3, 3] - W_T_actual[:3, 3]
     dR = W_T_target[:3, :3] @ W_T_actual[:3, :3].T
-    dw = Rotation.from_matrix(dR).as_rotvec()
-    return np.concatenate([dp, dw])
+    axis = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+    sin2 = np.linalg.norm(axis)  # 2 sin(angle)
+    cos = np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arctan2(0.5 * sin2, cos)
+    if sin2 < 1e-9:
+        if cos > 0:
+            return np.concatenate([dp, 0.5 * axis])
+        # 180 degrees: any axis from the symmetric part; the step is capped anyway
+        d = np.diag(dR)
+        i = int(np.argmax(d))
+        v = dR[:, i] + np.eye(3)[i]
+        return np.concatenate([dp, np.pi * v / np.linalg.norm(v)])
+    return np.concatenate([dp, angle * axis / sin2])
 
 
 def solve_ik(
@@ -63,7 +72,7 @@ def solve_ik(
     best = (np.inf, np.inf, q.copy())
     eye6 = np.eye(6)
     for _ in range(max_iters):
-        W_T_E = arm.fk(q)
+        W_T_E, J = arm.fk_jacobian(q)
         dp, dr = pose_error(W_T_E, W_T_E_target)
         if dp + 0.05 * dr < best[0] + 0.05 * best[1]:
             best = (dp, dr, q.copy())
@@ -73,7 +82,6 @@ def solve_ik(
         # Limit each step so the linearisation holds.
         scale = min(1.0, 0.1 / max(np.linalg.norm(err[:3]), 1e-12), 0.5 / max(np.linalg.norm(err[3:]), 1e-12))
         err = err * scale
-        J = arm.jacobian(q)
         JJt = J @ J.T + damping**2 * eye6
         J_pinv = J.T @ np.linalg.solve(JJt, eye6)
         dq = J_pinv @ err

@@ -150,6 +150,9 @@ class SerialChain:
         self.joints: tuple[Joint, ...] = tuple(reversed(chain))
         movable = [j for j in self.joints if j.movable]
         self.joint_names: tuple[str, ...] = tuple(j.name for j in movable)
+        self._steps = [
+            (j, skew(j.axis), skew(j.axis) @ skew(j.axis)) if j.movable else (j, None, None) for j in self.joints
+        ]
         self.lower = np.array([j.lower for j in movable])
         self.upper = np.array([j.upper for j in movable])
 
@@ -173,6 +176,8 @@ class SerialChain:
             where its axis is expressed) and ``base_T_tip`` ``(..., 4, 4)``.
         """
         q = self._check_q(q)
+        if q.ndim == 1:
+            return self._joint_frames_single(q)
         batch = q.shape[:-1]
         T = np.broadcast_to(np.eye(4), batch + (4, 4)).copy()
         frames = []
@@ -190,6 +195,24 @@ class SerialChain:
                 k += 1
         return np.stack(frames, axis=-3), T
 
+    def _joint_frames_single(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fast path of :meth:`joint_frames` for one configuration ``(n_dof,)`` (IK calls it a lot)."""
+        T = np.eye(4)
+        frames = np.empty((self.n_dof, 4, 4))
+        k = 0
+        for joint, K, KK in self._steps:
+            T = T @ joint.origin
+            if K is not None:
+                motion = np.eye(4)
+                if joint.type == "prismatic":
+                    motion[:3, 3] = q[k] * joint.axis
+                else:
+                    motion[:3, :3] += np.sin(q[k]) * K + (1.0 - np.cos(q[k])) * KK
+                T = T @ motion
+                frames[k] = T
+                k += 1
+        return frames, T
+
     def fk(self, q: np.ndarray) -> np.ndarray:
         """``base_T_tip`` ``(..., 4, 4)`` for ``q`` ``(..., n_dof)``."""
         return self.joint_frames(q)[1]
@@ -204,17 +227,18 @@ class SerialChain:
             q: ``(..., n_dof)``.
             tip_T_point: ``(4, 4)`` (or ``(..., 4, 4)``) the point's frame in the tip link; identity if None.
         """
-        frames, base_T_tip = self.joint_frames(q)
+        return self.jacobian_from_frames(*self.joint_frames(q), tip_T_point)
+
+    def jacobian_from_frames(
+        self, frames: np.ndarray, base_T_tip: np.ndarray, tip_T_point: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`jacobian` from the output of :meth:`joint_frames` (saves a second FK)."""
         base_T_point = base_T_tip if tip_T_point is None else base_T_tip @ tip_T_point
         p = base_T_point[..., :3, 3]
-        J = np.zeros(frames.shape[:-2][:-1] + (6, self.n_dof))
-        movable = [j for j in self.joints if j.movable]
-        for k, joint in enumerate(movable):
-            axis_base = frames[..., k, :3, :3] @ joint.axis
-            if joint.type == "prismatic":
-                J[..., :3, k] = axis_base
-            else:
-                origin = frames[..., k, :3, 3]
-                J[..., :3, k] = np.cross(axis_base, p - origin)
-                J[..., 3:, k] = axis_base
-        return J
+        axes = np.stack([j.axis for j in self.joints if j.movable])  # (n_dof, 3) in each joint frame
+        axes_base = np.einsum("...kij,kj->...ki", frames[..., :3, :3], axes)  # (..., n_dof, 3)
+        origins = frames[..., :3, 3]
+        prismatic = np.array([j.type == "prismatic" for j in self.joints if j.movable])
+        linear = np.where(prismatic[:, None], axes_base, np.cross(axes_base, p[..., None, :] - origins))
+        angular = np.where(prismatic[:, None], 0.0, axes_base)
+        return np.concatenate([np.swapaxes(linear, -1, -2), np.swapaxes(angular, -1, -2)], axis=-2)
