@@ -5,19 +5,13 @@ import pytest
 
 from multiscope.estimator import losses as L
 from multiscope.transforms import invert, pose2d_to_matrix, transform_points
+from synthetic import BoxSDF as SyntheticBoxSDF
 
 
-class BoxSDF:
-    """Exact signed distance of an axis-aligned box centred at the origin (negative inside)."""
-
-    def __init__(self, half):
-        self.half = np.asarray(half, float)
-
-    def __call__(self, p):
-        q = np.abs(p) - self.half
-        outside = np.linalg.norm(np.maximum(q, 0), axis=1)
-        inside = np.minimum(q.max(axis=1), 0)
-        return outside + inside, np.zeros_like(p)
+def BoxSDF(half):
+    """Exact box SDF centred at the origin (from the shared synthetic models)."""
+    half = np.asarray(half, float)
+    return SyntheticBoxSDF(-half, half)
 
 
 def test_contact_loss_is_zero_when_clps_coincide_and_grows_with_distance():
@@ -87,3 +81,27 @@ def test_invert_is_consistent_with_transform_points():
     T = pose2d_to_matrix(np.array([0.01, -0.02, 0.3]))
     p = np.random.default_rng(2).normal(size=(5, 3))
     assert np.allclose(transform_points(invert(T), transform_points(T, p)), p, atol=1e-14)
+
+
+def test_line_of_action_recovers_the_contact_line():
+    r = np.array([0.03, -0.01, 0.08])
+    f = np.array([-1.0, 2.0, 0.5])
+    r0, d = L.line_of_action(np.concatenate([f, np.cross(r, f)]))
+    assert np.allclose(d, f / np.linalg.norm(f))
+    assert np.allclose(np.cross(r - r0, d), 0.0, atol=1e-14)  # r lies on the line
+    assert abs(r0 @ d) < 1e-14  # r0 is the closest point to the origin
+
+
+def test_line_entry_point_is_the_first_surface_crossing_along_the_force():
+    sdf = BoxSDF([0.01, 0.005, 0.05])
+    # A force pushing along -x into the +x face at z = 0.02, seen through two poses.
+    contact_O, d_O = np.array([0.01, 0.0, 0.02]), np.array([-1.0, 0.0, 0.0])
+    true_pose = np.array([0.003, 0.004, 0.1])
+    T = pose2d_to_matrix(true_pose)
+    r0, d = L.line_of_action(np.concatenate([T[:3, :3] @ d_O, np.cross(transform_points(T, contact_O[None])[0], T[:3, :3] @ d_O)]))
+    poses = pose2d_to_matrix(np.array([true_pose, true_pose + [0.0, 0.0, 0.2], true_pose + [0.0, 0.08, 0.0]]))
+    entry, angle, hit = L.line_entry_points(r0, d, poses, sdf, np.zeros(3), radius=0.06)
+    assert hit.tolist() == [True, True, False]
+    assert np.allclose(entry[0], transform_points(T, contact_O[None])[0], atol=2e-4)
+    assert angle[0] == pytest.approx(0.0, abs=1e-6)
+    assert angle[1] == pytest.approx(0.2, abs=1e-6)  # the face is turned by 0.2 rad against the force

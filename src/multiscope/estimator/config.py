@@ -91,6 +91,11 @@ class EstimatorConfig:
     scale_wrench: float = 1.0  # whitened wrench units
     scale_memory: float = 0.0015  # m
     n_penetration_points: int = 48  # surface points per object near its contact, for L_P
+    # Memory of earlier actions: "cloud" is the paper's contact cloud (Eqs. 8-9);
+    # "lines" scores each candidate pair against the lines of action measured in
+    # earlier actions (exact, see docs/estimator.md); "both" adds the two.
+    memory_mode: str = "lines"
+    line_miss_penalty: float = 10.0  # score units, for a line of action that misses the object
 
     # --- noise model, divergence, memory ------------------------------------
     noise_initial: tuple[float, float, float] = (0.004, 0.004, float(np.deg2rad(3.0)))  # x, z (m), theta (rad)
@@ -98,7 +103,7 @@ class EstimatorConfig:
     noise_action_decay: float = 0.7  # each later action starts with a smaller noise
     probe_noise_ratio: float = 0.6  # probe noise relative to the tool's
     elite_fraction: float = 0.25  # of n_opp: best pairs kept from the previous step (preventing divergence)
-    delta_c: float = 4.0  # memory dropout when S_C0 > delta_c * S_C-1
+    delta_c: float = 20.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
     dropout_noise_gain: float = 3.0
     estimate: str = "weighted_mean"  # "weighted_mean" of the final pairs or "best" pair
 
@@ -121,6 +126,8 @@ class EstimatorConfig:
                 raise ConfigError(f"{where}: {name} = {value!r}: expected a positive number")
         if self.clp_init not in ("faces", "random"):
             raise ConfigError(f"{where}: clp_init = {self.clp_init!r}: expected 'faces' or 'random'")
+        if self.memory_mode not in ("cloud", "lines", "both"):
+            raise ConfigError(f"{where}: memory_mode = {self.memory_mode!r}: expected 'cloud', 'lines' or 'both'")
         if self.estimate not in ("weighted_mean", "best"):
             raise ConfigError(f"{where}: estimate = {self.estimate!r}: expected 'weighted_mean' or 'best'")
         return self

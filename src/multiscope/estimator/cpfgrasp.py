@@ -34,7 +34,8 @@ class ClpState:
         forces_E: ``(n, C, 3)`` best friction-cone force at each CLP, in E (N), on the object.
         loss: ``(n, C)`` measurement loss of each CLP (whitened, plus the friction-angle prior).
         scores: ``(n, C)`` normalised weights ``s_i`` (rows sum to 1).
-        wrench_error: ``(n,)`` ``eps_Gamma = sum_i s_i |Gamma_i - Gamma_EE|`` (whitened norm), Eq. 4.
+        wrench_error: ``(n,)`` ``eps_Gamma = sum_i s_i |Gamma_i - Gamma_EE|`` (Eq. 4), the norm whitened
+            by ``Sigma_m`` and including the friction-angle prior when it is on.
     """
 
     idx: np.ndarray
@@ -101,9 +102,10 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
         angle = np.where(norm > 1e-9, angle, 0.0)
         loss = loss + 0.5 * (angle / np.deg2rad(config.friction_angle_sigma_deg)) ** 2
     scores = log_normalize(-config.kappa * loss, axis=1)
-    residual = solution.predicted_wrench.reshape(n, c, 6) - wrench_E
-    whitened = np.einsum("ij,ncj->nci", whitening, residual)
-    wrench_error = np.einsum("nc,nc->n", scores, np.linalg.norm(whitened, axis=-1))
+    # |Gamma_i - Gamma_EE| in whitened units is sqrt(2 * residual loss); with the
+    # friction-angle prior on, its penalty counts too, so a pose whose normals only
+    # explain the wrench through a large friction angle is scored as worse.
+    wrench_error = np.einsum("nc,nc->n", scores, np.sqrt(2.0 * np.maximum(loss, 0.0)))
     return ClpState(idx, points_E, forces_E, loss, scores, wrench_error)
 
 
@@ -112,8 +114,11 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
     """Run ``steps`` CPFGrasp iterations for all OPPs at once.
 
     Each iteration weights the CLPs by the measurement model, resamples each OPP's
-    CLPs systematically, and moves half of them to a random surface neighbour
-    (the motion model); the state returned is the last weighting, not resampled.
+    CLPs systematically, and applies the motion model: a CLP stays (40%), moves to
+    a random surface neighbour within ``clp_motion_radius`` (40%), or jumps to a
+    random point of its own face (20%), so a face is explored end to end in a
+    few steps while the best CLPs are refined in place. The state returned is
+    the last weighting, not resampled.
 
     Args:
         geometry: the object's samples and neighbour lists.
@@ -126,10 +131,11 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
     for _ in range(steps - 1):
         cols = resample_rows(state.scores, rng)
         idx = np.take_along_axis(state.idx, cols, axis=1)
-        move = rng.random(idx.shape) < 0.5
+        u = rng.random(idx.shape)
         k = geometry.neighbors.shape[1]
-        moved = geometry.neighbors[idx, rng.integers(0, k, size=idx.shape)]
-        idx = np.where(move, moved, idx)
+        near = geometry.neighbors[idx, rng.integers(0, k, size=idx.shape)]
+        jump = geometry.random_on_same_face(idx, rng)
+        idx = np.where(u < 0.4, idx, np.where(u < 0.8, near, jump))
         state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config)
     return state
 

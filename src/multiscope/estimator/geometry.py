@@ -28,6 +28,8 @@ class ObjectGeometry:
             (padded with the sample itself), for the CLP motion model.
         sdf: the object-frame signed distance (negative inside).
         grasp_width: gripper opening at the grasp (m).
+        face_of: ``(M,)`` face index of each sample (-1 for samples in no face).
+        center_O, radius: a sphere in O that bounds the object (with a 5 mm margin).
     """
 
     name: str
@@ -38,6 +40,9 @@ class ObjectGeometry:
     sdf: SignedDistance
     grasp_width: float
     tree: cKDTree
+    face_of: np.ndarray
+    center_O: np.ndarray
+    radius: float
 
     @classmethod
     def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
@@ -58,4 +63,23 @@ class ObjectGeometry:
         faces = tuple(np.asarray(f, dtype=np.int64) for f in model.faces if len(f) > 0)
         if not faces:
             faces = (np.arange(len(points)),)
-        return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree)
+        face_of = np.full(len(points), -1, dtype=np.int64)
+        for f, members in enumerate(faces):
+            face_of[members] = f
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        center = (lo + hi) / 2
+        radius = float(np.linalg.norm(hi - lo) / 2 + 0.005)
+        return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree, face_of,
+                   center, radius)
+
+    def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""
+        sizes = np.array([len(f) for f in self.faces])
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        flat = np.concatenate(self.faces)
+        face = self.face_of[idx]
+        in_face = face >= 0
+        face = np.where(in_face, face, 0)
+        pick = flat[offsets[face] + (rng.random(idx.shape) * sizes[face]).astype(np.int64)]
+        anywhere = rng.integers(0, len(self.points_O), size=idx.shape)
+        return np.where(in_face, pick, anywhere)

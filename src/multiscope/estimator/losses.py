@@ -81,3 +81,65 @@ def memory_loss(cloud_E: np.ndarray, cloud_weights: np.ndarray, E_T_O: np.ndarra
     points_O = transform_points(invert(E_T_O), np.broadcast_to(cloud_E, (n,) + cloud_E.shape))
     dist, _ = sdf(points_O.reshape(-1, 3))
     return np.abs(dist.reshape(n, -1)) @ cloud_weights
+
+
+def line_of_action(wrench_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The line a point force must act along to produce ``wrench_E = [f; tau]`` (at E's origin, in E).
+
+    Returns ``(r0, d)``: the line's point closest to E's origin, ``r0 = f x tau / |f|^2``,
+    and the unit force direction ``d``. (Any ``r`` on the line has ``r x f = tau``
+    up to the part of ``tau`` along ``f``, which a point force cannot make.)
+    """
+    f, tau = wrench_E[:3], wrench_E[3:]
+    f2 = float(f @ f)
+    if f2 <= 0:
+        raise ValueError("line_of_action: zero force")
+    return np.cross(f, tau) / f2, f / np.sqrt(f2)
+
+
+def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf: SignedDistance,
+                      center_O: np.ndarray, radius: float, n_samples: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a line of action first enters the object, for every pose at once.
+
+    Walking along ``+d`` (the force pushes into the object) from outside the
+    object's bounding sphere, the contact is the first crossing of the surface
+    from outside (SDF > 0) to inside (SDF < 0), linearly interpolated.
+
+    Args:
+        r0_E, d_E: the line (``(3,)`` each, E frame), from :func:`line_of_action`.
+        E_T_O: ``(n, 4, 4)`` candidate poses.
+        center_O, radius: a sphere in O that bounds the object.
+    Returns:
+        ``(points_E (n, 3), angle (n,), hit (n,))``: the entry point, the angle (rad)
+        between ``-d`` and the outward surface normal there, and whether the line
+        meets the object at all (where it does not, point and angle are NaN).
+    """
+    n = E_T_O.shape[0]
+    center_E = transform_points(E_T_O, center_O[None, None, :])[:, 0]
+    rel = center_E - r0_E
+    u_c = rel @ d_E
+    miss2 = np.einsum("nj,nj->n", rel, rel) - u_c**2
+    half = np.sqrt(np.maximum(radius**2 - miss2, 0.0))
+    steps = np.linspace(-1.0, 1.0, n_samples)
+    u = u_c[:, None] + half[:, None] * steps  # (n, L)
+    points_E = r0_E + u[..., None] * d_E  # (n, L, 3)
+    O_T_E = invert(E_T_O)
+    points_O = transform_points(O_T_E, points_E)
+    dist, _ = sdf(points_O.reshape(-1, 3))
+    dist = dist.reshape(n, n_samples)
+    crossing = (dist[:, :-1] >= 0) & (dist[:, 1:] < 0)
+    hit = crossing.any(axis=1) & (miss2 < radius**2)
+    k = np.argmax(crossing, axis=1)
+    rows = np.arange(n)
+    d0, d1 = dist[rows, k], dist[rows, k + 1]
+    frac = np.where(hit, d0 / np.where(hit, d0 - d1, 1.0), 0.0)
+    u_star = u[rows, k] + frac * (u[rows, k + 1] - u[rows, k])
+    entry_E = r0_E + u_star[:, None] * d_E
+    entry_O = transform_points(O_T_E, entry_E[:, None, :])[:, 0]
+    _, grad_O = sdf(entry_O)
+    d_O = np.einsum("nji,j->ni", E_T_O[:, :3, :3], d_E)  # R^T d per pose
+    cos = -np.einsum("nj,nj->n", d_O, grad_O) / np.maximum(np.linalg.norm(grad_O, axis=1), 1e-12)
+    angle = np.arccos(np.clip(cos, -1.0, 1.0))
+    entry_E[~hit] = np.nan
+    angle[~hit] = np.nan
+    return entry_E, angle, hit

@@ -14,7 +14,9 @@ in that arm's E, each with its CLPs. At every SCOPE step:
 Between actions the top pairs move on without noise; their consistency with the
 new action (``S_C``, Eq. 6) weights their contact points into each object's
 contact cloud, and an action whose pairs turn out inconsistent (``S_C0 >
-delta_c * S_C-1``) is dropped from memory and the noise widened (memory dropout).
+delta_c * S_C-1``) is dropped from the contact cloud and the noise widened
+(memory dropout). The lines of action measured in earlier actions are
+measurements, not estimates, so dropout never removes them.
 
 The estimator reads observations only (an :class:`~multiscope.episode.Episode`)
 and never imports the simulator.
@@ -162,7 +164,7 @@ class MultiScope:
         return sigma * (c.probe_noise_ratio if arm == "probe" else 1.0)
 
     def _evaluate(self, obs: ActionObservation, poses: dict[str, np.ndarray], clp_idx: dict[str, np.ndarray],
-                  cpf_steps: int, clouds: dict[str, list], error_min: dict[str, float]) -> _Evaluation:
+                  cpf_steps: int, memory_entries: list[dict], error_min: dict[str, float]) -> _Evaluation:
         c = self.config
         n = poses["tool"].shape[0]
         t0 = time.perf_counter()
@@ -178,13 +180,12 @@ class MultiScope:
             eps[arm] = state.wrench_error
             contact_E[arm] = cpf.contact_estimate(state)
             valid[arm] = self._valid(arm, poses[arm])
-            active = [(p, w) for (p, w, on) in clouds[arm] if on]
-            if c.losses.memory and active:
-                cloud_pts = np.concatenate([p for p, _ in active])
-                cloud_w = np.concatenate([w for _, w in active])
-                mem[arm] = L.memory_loss(cloud_pts, cloud_w, E_T_O, geo.sdf)
-            else:
-                mem[arm] = np.zeros(n)
+            mem[arm] = np.zeros(n)
+            active = [m for m in memory_entries if m["active"] and arm in m.get("cloud", {})]
+            if c.losses.memory and c.memory_mode in ("cloud", "both") and active:
+                cloud_pts = np.concatenate([m["cloud"][arm][0] for m in active])
+                cloud_w = np.concatenate([m["cloud"][arm][1] for m in active])
+                mem[arm] = L.memory_loss(cloud_pts, cloud_w, E_T_O, geo.sdf) / c.scale_memory
             finite = eps[arm][valid[arm]]
             if len(finite):
                 error_min[arm] = min(error_min[arm], float(finite.min()))
@@ -200,7 +201,9 @@ class MultiScope:
             lw_t = L.wrench_loss(eps["tool"], error_min["tool"]) / c.scale_wrench
             lw_p = L.wrench_loss(eps["probe"], error_min["probe"]) / c.scale_wrench
             cheap += lw_t[:, None] + lw_p[None, :]
-        memory = (mem["tool"][:, None] + mem["probe"][None, :]) / c.scale_memory
+        memory = mem["tool"][:, None] + mem["probe"][None, :]
+        if c.losses.memory and c.memory_mode in ("lines", "both"):
+            memory = memory + self._line_memory(poses, memory_entries)
         invalid = ~(valid["tool"][:, None] & valid["probe"][None, :])
         ranked = np.where(invalid, np.inf, cheap + memory)
 
@@ -216,6 +219,39 @@ class MultiScope:
         score_opp = score_c + memory[pair_t, pair_p]
         self._timed("pair_losses", t0)
         return _Evaluation(states, pair_t, pair_p, score_c, score_opp, contact_E)
+
+    def _line_memory(self, poses: dict[str, np.ndarray], entries: list[dict]) -> np.ndarray:
+        """Consistency of every tool x probe combination with earlier actions' lines of action ``(n, n)``.
+
+        For each earlier action both arms measured the line the contact force acted
+        along (exactly, from the wrench). Under a candidate pose that line must enter
+        the object where the surface faces the force; the tool's and the probe's entry
+        points must be the same world point. Costs: the distance between the two entry
+        points (/ ``scale_contact``), the friction-angle prior at each, and
+        ``line_miss_penalty`` where a line misses an object.
+        """
+        c = self.config
+        n = poses["tool"].shape[0]
+        total = np.zeros((n, n))
+        sigma = np.deg2rad(c.friction_angle_sigma_deg) if c.friction_angle_sigma_deg is not None else None
+        cone = np.arctan(c.mu)
+        for entry in entries:
+            points_W, own = {}, {}
+            for arm in ARMS:
+                geo = self.objects[arm].geometry
+                r0, d = entry["lines"][arm]
+                pts_E, angle, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses[arm]), geo.sdf,
+                                                        geo.center_O, geo.radius)
+                if sigma is not None:
+                    cost = 0.5 * (np.nan_to_num(angle) / sigma) ** 2
+                else:
+                    cost = np.where(np.nan_to_num(angle) > cone, c.line_miss_penalty, 0.0)
+                own[arm] = np.where(hit, cost, c.line_miss_penalty)
+                points_W[arm] = np.where(hit[:, None], transform_points(entry["W_T_E"][arm], pts_E[:, None, :])[:, 0], 0.0)
+            gap = np.linalg.norm(points_W["tool"][:, None, :] - points_W["probe"][None, :, :], axis=-1) / c.scale_contact
+            both_hit = np.isfinite(own["tool"])[:, None]  # misses already carry their penalty
+            total += np.where(both_hit, gap, 0.0) + own["tool"][:, None] + own["probe"][None, :]
+        return total
 
     def _penetration(self, obs: ActionObservation, poses: dict[str, np.ndarray], contact_E: dict[str, np.ndarray],
                      pair_t: np.ndarray, pair_p: np.ndarray) -> np.ndarray:
@@ -246,7 +282,7 @@ class MultiScope:
         n = c.n_opp
         n_elite = max(1, int(round(c.elite_fraction * n)))
         poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
-        clouds: dict[str, list] = {arm: [] for arm in ARMS}
+        memory: list[dict] = []  # one entry per finished action: lines of action, contact cloud, active flag
         carried_contacts: dict[str, np.ndarray] | None = None
         score_c_last: float | None = None
         self.initial_poses = {arm: p.copy() for arm, p in poses.items()}
@@ -258,7 +294,7 @@ class MultiScope:
             clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, n, c, self.rng) for arm in ARMS}
             gain, dropped = 1.0, False
             for i in range(c.scope_steps):
-                ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, clouds, error_min)
+                ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
                 t0 = time.perf_counter()
                 if i == 0:
                     score = ev.score_c
@@ -267,12 +303,10 @@ class MultiScope:
                         s_aligned = ev.score_c[aligned]
                         order = ev.pair_t[aligned]
                         w = _weights(s_aligned)
-                        for arm in ARMS:
-                            clouds[arm].append([carried_contacts[arm][order], w, True])
+                        memory[a - 1]["cloud"] = {arm: (carried_contacts[arm][order], w) for arm in ARMS}
                         score_c0 = float(np.mean(s_aligned[np.isfinite(s_aligned)])) if np.isfinite(s_aligned).any() else np.inf
                         if score_c_last is not None and score_c0 > c.delta_c * max(score_c_last, 1.0):
-                            for arm in ARMS:
-                                clouds[arm][a - 1][2] = False
+                            memory[a - 1]["active"] = False
                             gain, dropped = c.dropout_noise_gain, True
                 else:
                     score = ev.score_opp
@@ -289,6 +323,8 @@ class MultiScope:
             finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
             score_c_last = float(np.mean(finite)) if len(finite) else None
             poses = new_poses
+            memory.append({"action": a, "active": True, "W_T_E": obs.W_T_E,
+                           "lines": {arm: L.line_of_action(obs.wrench[arm]) for arm in ARMS}})
             results.append(estimate)
             if on_action is not None:
                 on_action(a, estimate)
