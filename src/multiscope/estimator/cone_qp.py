@@ -213,16 +213,43 @@ def _cross_cols(ax, ay, az, bx, by, bz):
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-def _solve_chunk(r, D, gamma, W, P, coef, out_alpha, out_force, out_wrench, out_loss):
+class _Workspace:
+    """Scratch buffers for one chunk of up to ``k`` problems with ``n`` edges.
+
+    Every per-edge temporary lives here, edge-major (``(n, k)``: one long
+    contiguous row per edge), so a chunk allocates almost nothing, its working
+    set stays in cache and every ufunc runs one long inner loop. Edge arrays
+    have ``n + 1`` rows, the last repeating edge 0, so that ``[:n]`` and
+    ``[1:]`` are the two edges of every face without a copy.
+    """
+
+    def __init__(self, k: int, n: int):
+        self.d = np.empty((3, n + 1, k))  # generators
+        self.e = np.empty((3, n + 1, k))  # whitened generators L^T d
+        self.g = np.empty((n + 1, k))  # e_i . e_i
+        self.h = np.empty((n + 1, k))  # e_i . c = d_i . b
+        self.t = np.empty((n + 1, k))
+        self.gij = np.empty((n, k))  # e_i . e_i+1
+        self.det = np.empty((n, k))
+        self.na = np.empty((n, k))
+        self.nb = np.empty((n, k))
+        self.u = np.empty((3, n, k))
+        self.side = np.empty((n, k))
+        self.score = np.empty((2 * n, k))  # [faces; rays], larger is better
+        self.mask = np.empty((n, k), dtype=bool)
+        self.alpha = np.empty((n, k))
+
+
+def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, out_loss):
     """Solve one chunk of ``k`` problems, writing into the ``out_*`` views.
 
     ``r`` (k, 3); ``D`` (k, n, 3); ``gamma`` (6,) or (k, 6); ``W`` None, (6, 6)
     or (k, 6, 6); ``P`` the shared precision ``W^T W`` (or None); ``coef`` the
-    shared metric coefficients (or None when ``W`` is per problem).
+    shared metric coefficients (or None when ``W`` is per problem); ``ws`` a
+    :class:`_Workspace` with at least ``k`` columns.
     """
     k, n = D.shape[0], D.shape[1]
-    rows = np.arange(k)
-    nxt = np.r_[1:n, 0]
+    mul, add, sub = np.multiply, np.add, np.subtract
 
     # Metric M = A^T P A (6 unique entries) and linear term b = A^T P Gamma.
     if W is None or W.ndim == 2:
@@ -230,11 +257,9 @@ def _solve_chunk(r, D, gamma, W, P, coef, out_alpha, out_force, out_wrench, out_
         p = gamma @ P if P is not None else gamma  # P symmetric
         if p.ndim == 1:
             p = p[None, :]
-        bx, by, bz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], p[:, 3], p[:, 4], p[:, 5])
         # b = p_top + [r]x^T p_bot = p_top - r x p_bot
-        bx = p[:, 0] - bx
-        by = p[:, 1] - by
-        bz = p[:, 2] - bz
+        cx, cy, cz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], p[:, 3], p[:, 4], p[:, 5])
+        bx, by, bz = p[:, 0] - cx, p[:, 1] - cy, p[:, 2] - cz
     else:
         A = np.zeros((k, 6, 3))
         A[:, 0, 0] = A[:, 1, 1] = A[:, 2, 2] = 1.0
@@ -263,7 +288,7 @@ def _solve_chunk(r, D, gamma, W, P, coef, out_alpha, out_force, out_wrench, out_
             "whitening: W A(r) must have full column rank (W nonsingular), "
             f"got a singular metric for {int(np.sum(~pivots_ok))} problem(s)"
         )
-    # c = L^-1 b, f* = L^-T c (the unconstrained optimum).
+    # c = L^-1 b; f* = L^-T c is the unconstrained optimum.
     c1 = bx / l11
     c2 = (by - l21 * c1) / l22
     c3 = (bz - l31 * c1 - l32 * c2) / l33
@@ -271,85 +296,147 @@ def _solve_chunk(r, D, gamma, W, P, coef, out_alpha, out_force, out_wrench, out_
     fs2 = (c2 - l32 * fs3) / l22
     fs1 = (c1 - l21 * fs2 - l31 * fs3) / l11
 
-    dx, dy, dz = D[:, :, 0], D[:, :, 1], D[:, :, 2]
-    # Whitened generators e_i = L^T d_i.
-    ex = l11[:, None] * dx + l21[:, None] * dy + l31[:, None] * dz
-    ey = l22[:, None] * dy + l32[:, None] * dz
-    ez = l33[:, None] * dz
-    exn, eyn, ezn = ex[:, nxt], ey[:, nxt], ez[:, nxt]
-    g_ii = ex * ex + ey * ey + ez * ez
-    g_jj = g_ii[:, nxt]
-    g_ij = ex * exn + ey * eyn + ez * ezn
-    h_i = c1[:, None] * ex + c2[:, None] * ey + c3[:, None] * ez  # = d_i . b
-    h_j = h_i[:, nxt]
+    # Generators, edge-major, edge 0 repeated at the end.
+    d = ws.d[:, :, :k]
+    np.copyto(d[:, :n], D.transpose(2, 1, 0))
+    np.copyto(d[:, n], D[:, 0, :].T)
+    dx, dy, dz = d
+    t = ws.t[:, :k]
+    # Whitened generators e = L^T d, their Gram entries and h = e . c.
+    ex, ey, ez = ws.e[:, :, :k]
+    mul(dx, l11, out=ex)
+    mul(dy, l21, out=t)
+    add(ex, t, out=ex)
+    mul(dz, l31, out=t)
+    add(ex, t, out=ex)
+    mul(dy, l22, out=ey)
+    mul(dz, l32, out=t)
+    add(ey, t, out=ey)
+    mul(dz, l33, out=ez)
+    g = ws.g[:, :k]
+    mul(ex, ex, out=g)
+    mul(ey, ey, out=t)
+    add(g, t, out=g)
+    mul(ez, ez, out=t)
+    add(g, t, out=g)
+    h = ws.h[:, :k]
+    mul(ex, c1, out=h)
+    mul(ey, c2, out=t)
+    add(h, t, out=h)
+    mul(ez, c3, out=t)
+    add(h, t, out=h)
 
-    # Faces: 2x2 normal equations, coefficients (na, nb) / det.
-    det = g_ii * g_jj - g_ij * g_ij
-    na = g_jj * h_i - g_ij * h_j
-    nb = g_ii * h_j - g_ij * h_i
-    face_ok = (na >= 0.0) & (nb >= 0.0)
-    v_face = np.where(face_ok, -0.5 * (na * h_i + nb * h_j) / det, np.inf)
-    # Rays (clipped at 0: includes the origin).
-    h_pos = np.maximum(h_i, 0.0)
-    t_ray = h_pos / g_ii
-    v_ray = -0.5 * h_pos * t_ray
+    t = t[:n]
+    gi, gj, hi, hj = g[:n], g[1:], h[:n], h[1:]
+    gij = ws.gij[:, :k]
+    mul(ex[:n], ex[1:], out=gij)
+    mul(ey[:n], ey[1:], out=t)
+    add(gij, t, out=gij)
+    mul(ez[:n], ez[1:], out=t)
+    add(gij, t, out=gij)
 
-    # Interior: f* in K iff it is on the inner side of every face plane.
-    dxn, dyn, dzn = dx[:, nxt], dy[:, nxt], dz[:, nxt]
-    mx, my, mz = _cross_cols(dx, dy, dz, dxn, dyn, dzn)  # face normals d_i x d_i+1
-    orient = np.sign(mx[:, 0] * dx[:, 2 % n] + my[:, 0] * dy[:, 2 % n] + mz[:, 0] * dz[:, 2 % n])
-    side = mx * fs1[:, None] + my * fs2[:, None] + mz * fs3[:, None]
-    inside = np.all(side * orient[:, None] >= 0.0, axis=1)
+    # Faces: 2x2 normal equations G (a, b) = (h_i, h_j); (a, b) = (na, nb) / det.
+    # Score = h^T G^-1 h = -2 x (objective at the face optimum), >= 0.
+    det, na, nb = ws.det[:, :k], ws.na[:, :k], ws.nb[:, :k]
+    mul(gi, gj, out=det)
+    mul(gij, gij, out=t)
+    sub(det, t, out=det)
+    mul(gj, hi, out=na)
+    mul(gij, hj, out=t)
+    sub(na, t, out=na)
+    mul(gi, hj, out=nb)
+    mul(gij, hi, out=t)
+    sub(nb, t, out=nb)
+    score = ws.score[:, :k]
+    sf, sr = score[:n], score[n:]
+    mul(na, hi, out=sf)
+    mul(nb, hj, out=t)
+    add(sf, t, out=sf)
+    np.divide(sf, det, out=sf)
+    mask = ws.mask[:, :k]
+    np.minimum(na, nb, out=t)
+    np.less(t, 0.0, out=mask)
+    np.copyto(sf, -1.0, where=mask)  # infeasible face
+    # Rays, clipped at 0 (the origin): score = max(h_i, 0)^2 / g_ii.
+    np.maximum(hi, 0.0, out=sr)
+    mul(sr, sr, out=sr)
+    np.divide(sr, gi, out=sr)
+    best = np.argmax(score, axis=0)
 
-    # Best boundary candidate.
-    v_all = np.concatenate([v_face, v_ray], axis=1)
-    best = np.argmin(v_all, axis=1)
-    alpha = out_alpha
-    alpha[...] = 0.0
-    is_face = best < n
-    fr = rows[is_face]
-    fj = best[is_face]
-    inv = 1.0 / det[fr, fj]
-    alpha[fr, fj] = na[fr, fj] * inv
-    alpha[fr, nxt[fj]] = nb[fr, fj] * inv
-    rr = rows[~is_face]
-    rj = best[~is_face] - n
-    alpha[rr, rj] = t_ray[rr, rj]
+    # Interior: f* in K iff det(d_i, d_i+1, f*) has the cone's orientation for all i.
+    ux, uy, uz = ws.u[:, :, :k]
+    dxi, dyi, dzi = dx[:n], dy[:n], dz[:n]
+    mul(dzi, fs2, out=ux)  # u = f* x d_i
+    mul(dyi, fs3, out=t)
+    sub(ux, t, out=ux)
+    mul(dxi, fs3, out=uy)
+    mul(dzi, fs1, out=t)
+    sub(uy, t, out=uy)
+    mul(dyi, fs1, out=uz)
+    mul(dxi, fs2, out=t)
+    sub(uz, t, out=uz)
+    side = ws.side[:, :k]  # det(d_i, d_i+1, f*) = d_i+1 . (f* x d_i)
+    mul(ux, dx[1:], out=side)
+    mul(uy, dy[1:], out=t)
+    add(side, t, out=side)
+    mul(uz, dz[1:], out=t)
+    add(side, t, out=side)
+    mx, my, mz = _cross_cols(dx[0], dy[0], dz[0], dx[1], dy[1], dz[1])
+    orient = np.sign(mx * dx[2] + my * dy[2] + mz * dz[2])
+    mul(side, orient, out=side)
+    inside = np.min(side, axis=0) >= 0.0
 
-    # Interior optimum: fixed decomposition. With s = sum_i d_i (strictly
+    # Coefficients of the chosen candidate (edge-major).
+    alpha = ws.alpha[:, :k]
+    alpha.fill(0.0)
+    nxt = np.r_[1:n, 0]
+    on_face = best < n
+    fr = np.flatnonzero(on_face & ~inside)
+    fj = best[fr]
+    inv = 1.0 / det[fj, fr]
+    alpha[fj, fr] = na[fj, fr] * inv
+    alpha[nxt[fj], fr] = nb[fj, fr] * inv
+    rr = np.flatnonzero(~on_face & ~inside)
+    rj = best[rr] - n
+    alpha[rj, rr] = np.maximum(hi[rj, rr], 0.0) / gi[rj, rr]
+
+    # Interior optimum: a fixed decomposition. With s = sum_i d_i (strictly
     # inside K), walk from f* away from s until the first face plane:
     # f* = t s + a d_j + b d_j+1, so alpha = t (1, .., 1) + a e_j + b e_j+1.
-    ir = rows[inside]
+    ir = np.flatnonzero(inside)
     if ir.size:
-        alpha[ir] = 0.0
-        sx, sy, sz = dx[ir].sum(1), dy[ir].sum(1), dz[ir].sum(1)
+        dxs, dys, dzs = dx[:n, ir], dy[:n, ir], dz[:n, ir]
+        dxn, dyn, dzn = dx[1:, ir], dy[1:, ir], dz[1:, ir]
+        sx, sy, sz = dxs.sum(0), dys.sum(0), dzs.sum(0)
         fx, fy, fz = fs1[ir], fs2[ir], fs3[ir]
-        mxi, myi, mzi = mx[ir], my[ir], mz[ir]
-        ms = mxi * sx[:, None] + myi * sy[:, None] + mzi * sz[:, None]
-        mf = side[ir]
-        ratio = mf / ms
-        j = np.argmin(ratio, axis=1)
+        mxi, myi, mzi = _cross_cols(dxs, dys, dzs, dxn, dyn, dzn)  # d_i x d_i+1
+        ms = mxi * sx + myi * sy + mzi * sz
+        mf = mxi * fx + myi * fy + mzi * fz
+        ratio = mf / ms  # orientation-free
+        j = np.argmin(ratio, axis=0)
         loc = np.arange(ir.size)
-        t = np.maximum(ratio[loc, j], 0.0)
-        px, py, pz = fx - t * sx, fy - t * sy, fz - t * sz
-        ajx, ajy, ajz = dx[ir, j], dy[ir, j], dz[ir, j]
+        step = np.maximum(ratio[j, loc], 0.0)
+        px, py, pz = fx - step * sx, fy - step * sy, fz - step * sz
         jn = nxt[j]
-        bjx, bjy, bjz = dx[ir, jn], dy[ir, jn], dz[ir, jn]
-        mjx, mjy, mjz = mxi[loc, j], myi[loc, j], mzi[loc, j]
+        mjx, mjy, mjz = mxi[j, loc], myi[j, loc], mzi[j, loc]
         mm = mjx * mjx + mjy * mjy + mjz * mjz
-        qx, qy, qz = _cross_cols(px, py, pz, bjx, bjy, bjz)
+        qx, qy, qz = _cross_cols(px, py, pz, dxs[jn, loc], dys[jn, loc], dzs[jn, loc])
         a = (qx * mjx + qy * mjy + qz * mjz) / mm
-        qx, qy, qz = _cross_cols(ajx, ajy, ajz, px, py, pz)
+        qx, qy, qz = _cross_cols(dxs[j, loc], dys[j, loc], dzs[j, loc], px, py, pz)
         b = (qx * mjx + qy * mjy + qz * mjz) / mm
-        sub = np.repeat(t[:, None], n, axis=1)
-        sub[loc, j] += a
-        sub[loc, jn] += b
-        alpha[ir] = np.maximum(sub, 0.0)
+        sub_alpha = np.repeat(step[None, :], n, axis=0)
+        sub_alpha[j, loc] += a
+        sub_alpha[jn, loc] += b
+        alpha[:, ir] = np.maximum(sub_alpha, 0.0)
 
-    # Force, predicted wrench and exact loss from the returned alpha.
-    fx = np.einsum("kn,kn->k", alpha, dx)
-    fy = np.einsum("kn,kn->k", alpha, dy)
-    fz = np.einsum("kn,kn->k", alpha, dz)
+    # Force, predicted wrench and exact loss, all from the returned alpha.
+    mul(alpha, dxi, out=t)
+    fx = t.sum(axis=0)
+    mul(alpha, dyi, out=t)
+    fy = t.sum(axis=0)
+    mul(alpha, dzi, out=t)
+    fz = t.sum(axis=0)
+    out_alpha[...] = alpha.T
     out_force[:, 0], out_force[:, 1], out_force[:, 2] = fx, fy, fz
     tx, ty, tz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], fx, fy, fz)
     out_wrench[:, 0:3] = out_force
@@ -437,22 +524,26 @@ def solve_contact_wrench(
     else:
         P = coef = None
 
-    def run(lo: int) -> None:
-        hi = min(lo + chunk_size, N)
-        g = gamma if gamma.ndim == 1 else gamma[lo:hi]
-        w = W if (W is None or W.ndim == 2) else W[lo:hi]
-        _solve_chunk(
-            pts[lo:hi], gens[lo:hi], g, w, P, coef,
-            alpha[lo:hi], force[lo:hi], wrench[lo:hi], loss[lo:hi],
-        )
+    starts = list(range(0, N, chunk_size))
+    n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n_workers = min(n_workers, len(starts))
 
-    starts = range(0, N, chunk_size)
-    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    if n_workers <= 1 or len(starts) == 1:
-        for lo in starts:
-            run(lo)
+    def run(group: list[int]) -> None:
+        ws = _Workspace(min(chunk_size, N), n)
+        for lo in group:
+            hi = min(lo + chunk_size, N)
+            g = gamma if gamma.ndim == 1 else gamma[lo:hi]
+            w = W if (W is None or W.ndim == 2) else W[lo:hi]
+            _solve_chunk(
+                pts[lo:hi], gens[lo:hi], g, w, P, coef, ws,
+                alpha[lo:hi], force[lo:hi], wrench[lo:hi], loss[lo:hi],
+            )
+
+    if n_workers == 1:
+        run(starts)
     else:
-        with ThreadPoolExecutor(max_workers=min(n_workers, len(starts))) as pool:
-            for fut in [pool.submit(run, lo) for lo in starts]:
+        # Chunks dealt round-robin; numpy releases the GIL inside each ufunc.
+        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+            for fut in [pool.submit(run, starts[i::n_workers]) for i in range(n_workers)]:
                 fut.result()
     return ContactSolution(alpha, force, wrench, loss)
