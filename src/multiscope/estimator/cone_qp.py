@@ -214,30 +214,48 @@ def _cross_cols(ax, ay, az, bx, by, bz):
 
 
 class _Workspace:
-    """Scratch buffers for one chunk of up to ``k`` problems with ``n`` edges.
+    """Scratch buffers for chunks of up to ``k_max`` problems with ``n`` edges.
 
     Every per-edge temporary lives here, edge-major (``(n, k)``: one long
     contiguous row per edge), so a chunk allocates almost nothing, its working
-    set stays in cache and every ufunc runs one long inner loop. Edge arrays
+    set stays in cache and every ufunc runs long inner loops. Generator arrays
     have ``n + 1`` rows, the last repeating edge 0, so that ``[:n]`` and
-    ``[1:]`` are the two edges of every face without a copy.
+    ``[1:]`` are the two edges of every face without a copy. ``view`` hands
+    out C-contiguous arrays for the chunk's own ``k``, so flat indexing works.
     """
 
-    def __init__(self, k: int, n: int):
-        self.d = np.empty((3, n + 1, k))  # generators
-        self.e = np.empty((3, n + 1, k))  # whitened generators L^T d
-        self.g = np.empty((n + 1, k))  # e_i . e_i
-        self.h = np.empty((n + 1, k))  # e_i . c = d_i . b
-        self.t = np.empty((n + 1, k))
-        self.gij = np.empty((n, k))  # e_i . e_i+1
-        self.det = np.empty((n, k))
-        self.na = np.empty((n, k))
-        self.nb = np.empty((n, k))
-        self.u = np.empty((3, n, k))
-        self.side = np.empty((n, k))
-        self.score = np.empty((2 * n, k))  # [faces; rays], larger is better
-        self.mask = np.empty((n, k), dtype=bool)
-        self.alpha = np.empty((n, k))
+    _SHAPES = {
+        "d": ("n1", 3),  # generators d_i (edge, xyz, problem)
+        "e": (3, "n1"),  # whitened generators L^T d_i, later f* x d_i
+        "g": ("n1",),  # e_i . e_i
+        "h": ("n1",),  # e_i . c = d_i . b
+        "t": ("n1",),
+        "gij": ("n",),  # e_i . e_i+1
+        "det": ("n",),
+        "na": ("n",),
+        "nb": ("n",),
+        "sf": ("n",),  # face scores, larger is better
+        "sr": ("n",),  # ray scores
+        "alpha": ("n",),
+    }
+
+    def __init__(self, k_max: int, n: int):
+        self.n = n
+        self._store = {}
+        for name, shape in self._SHAPES.items():
+            size = int(np.prod([self._dim(s) for s in shape])) * k_max
+            self._store[name] = np.empty(size)
+        self._mask = np.empty(n * k_max, dtype=bool)
+
+    def _dim(self, s):
+        return {"n": self.n, "n1": self.n + 1}.get(s, s)
+
+    def view(self, name: str, k: int) -> np.ndarray:
+        shape = tuple(self._dim(s) for s in self._SHAPES[name]) + (k,)
+        return self._store[name][: int(np.prod(shape))].reshape(shape)
+
+    def mask(self, k: int) -> np.ndarray:
+        return self._mask[: self.n * k].reshape(self.n, k)
 
 
 def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, out_loss):
@@ -250,29 +268,40 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     """
     k, n = D.shape[0], D.shape[1]
     mul, add, sub = np.multiply, np.add, np.subtract
+    rx, ry, rz = np.ascontiguousarray(r.T)
 
-    # Metric M = A^T P A (6 unique entries) and linear term b = A^T P Gamma.
+    # Metric M = A^T P A (6 unique entries, rows) and linear term b = A^T P Gamma.
     if W is None or W.ndim == 2:
-        m11, m22, m33, m12, m13, m23 = (_monomials(r) @ coef).T
-        p = gamma @ P if P is not None else gamma  # P symmetric
-        if p.ndim == 1:
-            p = p[None, :]
+        phi = np.empty((10, k))
+        phi[0] = 1.0
+        phi[1], phi[2], phi[3] = rx, ry, rz
+        mul(rx, rx, out=phi[4])
+        mul(ry, ry, out=phi[5])
+        mul(rz, rz, out=phi[6])
+        mul(rx, ry, out=phi[7])
+        mul(rx, rz, out=phi[8])
+        mul(ry, rz, out=phi[9])
+        m11, m22, m33, m12, m13, m23 = coef.T @ phi
+        if gamma.ndim == 1:
+            p = gamma if P is None else P @ gamma
+            p = p[:, None]
+        else:
+            p = (gamma @ P).T if P is not None else gamma.T  # P symmetric
         # b = p_top + [r]x^T p_bot = p_top - r x p_bot
-        cx, cy, cz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], p[:, 3], p[:, 4], p[:, 5])
-        bx, by, bz = p[:, 0] - cx, p[:, 1] - cy, p[:, 2] - cz
+        cx, cy, cz = _cross_cols(rx, ry, rz, p[3], p[4], p[5])
+        bx, by, bz = p[0] - cx, p[1] - cy, p[2] - cz
     else:
         A = np.zeros((k, 6, 3))
         A[:, 0, 0] = A[:, 1, 1] = A[:, 2, 2] = 1.0
-        A[:, 3, 1], A[:, 3, 2] = -r[:, 2], r[:, 1]
-        A[:, 4, 0], A[:, 4, 2] = r[:, 2], -r[:, 0]
-        A[:, 5, 0], A[:, 5, 1] = -r[:, 1], r[:, 0]
+        A[:, 3, 1], A[:, 3, 2] = -rz, ry
+        A[:, 4, 0], A[:, 4, 2] = rz, -rx
+        A[:, 5, 0], A[:, 5, 1] = -ry, rx
         WA = np.einsum("kij,kjl->kil", W, A)
-        Mfull = np.einsum("kji,kjl->kil", WA, WA)
+        Mfull = np.einsum("kji,kjl->ilk", WA, WA)
         g_w = np.einsum("kij,kj->ki", W, np.broadcast_to(gamma, (k, 6)))
-        bvec = np.einsum("kji,kj->ki", WA, g_w)
-        m11, m22, m33 = Mfull[:, 0, 0], Mfull[:, 1, 1], Mfull[:, 2, 2]
-        m12, m13, m23 = Mfull[:, 0, 1], Mfull[:, 0, 2], Mfull[:, 1, 2]
-        bx, by, bz = bvec[:, 0], bvec[:, 1], bvec[:, 2]
+        bx, by, bz = np.einsum("kji,kj->ik", WA, g_w)
+        m11, m22, m33 = Mfull[0, 0], Mfull[1, 1], Mfull[2, 2]
+        m12, m13, m23 = Mfull[0, 1], Mfull[0, 2], Mfull[1, 2]
 
     # Cholesky M = L L^T.
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -297,13 +326,13 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     fs1 = (c1 - l21 * fs2 - l31 * fs3) / l11
 
     # Generators, edge-major, edge 0 repeated at the end.
-    d = ws.d[:, :, :k]
-    np.copyto(d[:, :n], D.transpose(2, 1, 0))
-    np.copyto(d[:, n], D[:, 0, :].T)
-    dx, dy, dz = d
-    t = ws.t[:, :k]
+    d = ws.view("d", k)
+    np.copyto(d[:n], D.reshape(k, 3 * n).T.reshape(n, 3, k))
+    np.copyto(d[n], d[0])
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    t = ws.view("t", k)
     # Whitened generators e = L^T d, their Gram entries and h = e . c.
-    ex, ey, ez = ws.e[:, :, :k]
+    ex, ey, ez = ws.view("e", k)
     mul(dx, l11, out=ex)
     mul(dy, l21, out=t)
     add(ex, t, out=ex)
@@ -313,22 +342,21 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     mul(dz, l32, out=t)
     add(ey, t, out=ey)
     mul(dz, l33, out=ez)
-    g = ws.g[:, :k]
+    g = ws.view("g", k)
     mul(ex, ex, out=g)
     mul(ey, ey, out=t)
     add(g, t, out=g)
     mul(ez, ez, out=t)
     add(g, t, out=g)
-    h = ws.h[:, :k]
+    h = ws.view("h", k)
     mul(ex, c1, out=h)
     mul(ey, c2, out=t)
     add(h, t, out=h)
     mul(ez, c3, out=t)
     add(h, t, out=h)
-
     t = t[:n]
     gi, gj, hi, hj = g[:n], g[1:], h[:n], h[1:]
-    gij = ws.gij[:, :k]
+    gij = ws.view("gij", k)
     mul(ex[:n], ex[1:], out=gij)
     mul(ey[:n], ey[1:], out=t)
     add(gij, t, out=gij)
@@ -337,7 +365,7 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
 
     # Faces: 2x2 normal equations G (a, b) = (h_i, h_j); (a, b) = (na, nb) / det.
     # Score = h^T G^-1 h = -2 x (objective at the face optimum), >= 0.
-    det, na, nb = ws.det[:, :k], ws.na[:, :k], ws.nb[:, :k]
+    det, na, nb = ws.view("det", k), ws.view("na", k), ws.view("nb", k)
     mul(gi, gj, out=det)
     mul(gij, gij, out=t)
     sub(det, t, out=det)
@@ -347,13 +375,12 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     mul(gi, hj, out=nb)
     mul(gij, hi, out=t)
     sub(nb, t, out=nb)
-    score = ws.score[:, :k]
-    sf, sr = score[:n], score[n:]
+    sf, sr = ws.view("sf", k), ws.view("sr", k)
     mul(na, hi, out=sf)
     mul(nb, hj, out=t)
     add(sf, t, out=sf)
     np.divide(sf, det, out=sf)
-    mask = ws.mask[:, :k]
+    mask = ws.mask(k)
     np.minimum(na, nb, out=t)
     np.less(t, 0.0, out=mask)
     np.copyto(sf, -1.0, where=mask)  # infeasible face
@@ -361,10 +388,15 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     np.maximum(hi, 0.0, out=sr)
     mul(sr, sr, out=sr)
     np.divide(sr, gi, out=sr)
-    best = np.argmax(score, axis=0)
+    # Best boundary candidate: edge j's face (j, j+1) or its ray.
+    np.maximum(sf, sr, out=t)
+    best = np.argmax(t, axis=0)
+    cols = np.arange(k)
+    flat = best * k + cols  # index into an (n, k) array
+    on_face = sf.reshape(-1)[flat] >= sr.reshape(-1)[flat]
 
     # Interior: f* in K iff det(d_i, d_i+1, f*) has the cone's orientation for all i.
-    ux, uy, uz = ws.u[:, :, :k]
+    ux, uy, uz = ws.view("e", k)[:, :n]  # e is no longer needed
     dxi, dyi, dzi = dx[:n], dy[:n], dz[:n]
     mul(dzi, fs2, out=ux)  # u = f* x d_i
     mul(dyi, fs3, out=t)
@@ -375,30 +407,30 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     mul(dyi, fs1, out=uz)
     mul(dxi, fs2, out=t)
     sub(uz, t, out=uz)
-    side = ws.side[:, :k]  # det(d_i, d_i+1, f*) = d_i+1 . (f* x d_i)
+    side = ux  # det(d_i, d_i+1, f*) = d_i+1 . (f* x d_i)
     mul(ux, dx[1:], out=side)
     mul(uy, dy[1:], out=t)
     add(side, t, out=side)
     mul(uz, dz[1:], out=t)
     add(side, t, out=side)
     mx, my, mz = _cross_cols(dx[0], dy[0], dz[0], dx[1], dy[1], dz[1])
-    orient = np.sign(mx * dx[2] + my * dy[2] + mz * dz[2])
-    mul(side, orient, out=side)
-    inside = np.min(side, axis=0) >= 0.0
+    orient = mx * dx[2] + my * dy[2] + mz * dz[2]
+    lo_side = np.min(side, axis=0)
+    hi_side = np.max(side, axis=0)
+    inside = np.where(orient > 0.0, lo_side >= 0.0, hi_side <= 0.0)
 
     # Coefficients of the chosen candidate (edge-major).
-    alpha = ws.alpha[:, :k]
+    alpha = ws.view("alpha", k)
     alpha.fill(0.0)
+    af = alpha.reshape(-1)
     nxt = np.r_[1:n, 0]
-    on_face = best < n
     fr = np.flatnonzero(on_face & ~inside)
-    fj = best[fr]
-    inv = 1.0 / det[fj, fr]
-    alpha[fj, fr] = na[fj, fr] * inv
-    alpha[nxt[fj], fr] = nb[fj, fr] * inv
-    rr = np.flatnonzero(~on_face & ~inside)
-    rj = best[rr] - n
-    alpha[rj, rr] = np.maximum(hi[rj, rr], 0.0) / gi[rj, rr]
+    fi = flat[fr]
+    inv = 1.0 / det.reshape(-1)[fi]
+    af[fi] = na.reshape(-1)[fi] * inv
+    af[nxt[best[fr]] * k + fr] = nb.reshape(-1)[fi] * inv
+    ri = flat[np.flatnonzero(~on_face & ~inside)]
+    af[ri] = np.maximum(hi.reshape(-1)[ri], 0.0) / gi.reshape(-1)[ri]
 
     # Interior optimum: a fixed decomposition. With s = sum_i d_i (strictly
     # inside K), walk from f* away from s until the first face plane:
@@ -430,25 +462,24 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
         alpha[:, ir] = np.maximum(sub_alpha, 0.0)
 
     # Force, predicted wrench and exact loss, all from the returned alpha.
-    mul(alpha, dxi, out=t)
-    fx = t.sum(axis=0)
-    mul(alpha, dyi, out=t)
-    fy = t.sum(axis=0)
-    mul(alpha, dzi, out=t)
-    fz = t.sum(axis=0)
+    pred = np.empty((6, k))
+    for c, dc in enumerate((dxi, dyi, dzi)):
+        mul(alpha, dc, out=t)
+        np.sum(t, axis=0, out=pred[c])
+    pred[3], pred[4], pred[5] = _cross_cols(rx, ry, rz, pred[0], pred[1], pred[2])
     out_alpha[...] = alpha.T
-    out_force[:, 0], out_force[:, 1], out_force[:, 2] = fx, fy, fz
-    tx, ty, tz = _cross_cols(r[:, 0], r[:, 1], r[:, 2], fx, fy, fz)
-    out_wrench[:, 0:3] = out_force
-    out_wrench[:, 3], out_wrench[:, 4], out_wrench[:, 5] = tx, ty, tz
-    res = out_wrench - gamma
+    out_wrench[...] = pred.T
+    out_force[...] = out_wrench[:, :3]
+    res = pred - (gamma[:, None] if gamma.ndim == 1 else gamma.T)
     if W is None:
         pass
     elif W.ndim == 2:
-        res = res @ W.T
+        res = W @ res
     else:
-        res = np.einsum("kij,kj->ki", W, res)
-    out_loss[:] = 0.5 * np.einsum("ki,ki->k", res, res)
+        res = np.einsum("kij,jk->ik", W, res)
+    mul(res, res, out=res)
+    np.sum(res, axis=0, out=out_loss)
+    out_loss *= 0.5
 
 
 def solve_contact_wrench(
