@@ -48,6 +48,16 @@ class ObjectGeometry:
     def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
         points = np.ascontiguousarray(model.surface_points, dtype=float)
         normals = np.ascontiguousarray(model.surface_normals, dtype=float)
+        faces = [np.asarray(f, dtype=np.int64) for f in model.faces if len(f) > 0]
+        if model.tip is not None:
+            # A probe touches with its tip, whose flat end may be smaller than the
+            # sample spacing: make sure it is a CLP candidate (and a face of its own).
+            tip = np.asarray(model.tip, dtype=float)
+            near_tip = (np.linalg.norm(points - tip, axis=1) < 1e-3) & (normals[:, 2] > 0.9)
+            if not near_tip.any():
+                points = np.vstack([points, tip])
+                normals = np.vstack([normals, [0.0, 0.0, 1.0]])
+                faces.append(np.array([len(points) - 1]))
         tree = cKDTree(points)
         k = min(max_neighbors, len(points))
         dist, idx = tree.query(points, k=k)
@@ -60,7 +70,7 @@ class ObjectGeometry:
         keep = (dist <= motion_radius) & same_side
         self_idx = np.broadcast_to(np.arange(len(points))[:, None], idx.shape)
         neighbors = np.where(keep, idx, self_idx)
-        faces = tuple(np.asarray(f, dtype=np.int64) for f in model.faces if len(f) > 0)
+        faces = tuple(faces)
         if not faces:
             faces = (np.arange(len(points)),)
         face_of = np.full(len(points), -1, dtype=np.int64)
