@@ -1,0 +1,169 @@
+"""Reading a user's mesh (STL, OBJ, PLY) into a checked, watertight mesh in metres.
+
+The file's own frame is the object frame O (see :mod:`multiscope.models.object_model`):
+origin at the grasp point, y along the finger closing direction, the object
+reaching out along +z. ``grasp_point`` moves the origin when the file's is elsewhere.
+
+Every problem is a one-line :class:`~multiscope.errors.MeshError` naming the
+file: missing, unsupported format, empty, unreadable or truncated, no
+triangles, units surely wrong (larger than 1.5 m or smaller than 5 mm after
+scaling), not watertight (after an attempted repair: merge vertices, fix
+winding and normals, fill holes; a repaired mesh is used with one warning and
+``info["repaired"]``), or degenerate (zero volume).
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from multiscope.errors import ConfigError, MeshError
+
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+FORMATS = (".stl", ".obj", ".ply")
+MAX_EXTENT = 1.5  # m: anything larger is surely in the wrong units
+MIN_EXTENT = 0.005  # m
+MIN_VOLUME = 1e-9  # m^3 (1 mm^3)
+
+
+class ModelWarning(UserWarning):
+    """Something about a model a user should know (a repaired mesh, a rebuilt cache file)."""
+
+
+def unit_scale(scale: float | None, units: str | None) -> float:
+    """Metres per mesh unit from ``--units`` (m, cm, mm, in) times ``--scale``."""
+    factor = 1.0
+    if units is not None:
+        if units not in UNITS:
+            raise ConfigError(f"--units {units!r}: expected one of {', '.join(UNITS)}")
+        factor *= UNITS[units]
+    if scale is not None:
+        if not np.isfinite(scale) or scale <= 0:
+            raise ConfigError(f"--scale {scale!r}: expected a positive number")
+        factor *= float(scale)
+    return factor
+
+
+def _check_binary_stl(path: Path, data: bytes) -> None:
+    """A binary STL states its triangle count; a shorter file is truncated."""
+    head = data[:2048].lower()
+    if head.startswith(b"solid") and (b"facet" in head or b"endsolid" in head):
+        return  # ASCII STL: trimesh parses it (and fails loudly on a truncated one)
+    if len(data) < 84:
+        raise MeshError(f"{path}: truncated STL ({len(data)} bytes, shorter than the 84-byte binary header)")
+    n = int.from_bytes(data[80:84], "little")
+    expected = 84 + 50 * n
+    if len(data) < expected:
+        raise MeshError(
+            f"{path}: truncated binary STL: its header says {n} triangles ({expected} bytes), the file has {len(data)} bytes"
+        )
+
+
+def _units_hint(extent: float) -> str:
+    for name in ("mm", "cm", "in"):
+        if MIN_EXTENT <= extent * UNITS[name] <= MAX_EXTENT:
+            return f"looks like {dict(mm='millimetres', cm='centimetres', **{'in': 'inches'})[name]}; pass --units {name} or --scale {UNITS[name]:g}"
+    return "check --units / --scale"
+
+
+def load_mesh_file(
+    path: str | Path, *, scale: float | None = None, units: str | None = None, grasp_point=None
+) -> tuple[trimesh.Trimesh, dict]:
+    """Load and check a mesh file.
+
+    Args:
+        path: an ``.stl``, ``.obj`` or ``.ply`` file.
+        scale: multiplies the coordinates (after ``units``).
+        units: the file's length unit, one of ``m`` (default), ``cm``, ``mm``, ``in``.
+        grasp_point: ``(3,)`` the grasp point in metres, in the file's frame after
+            scaling; the mesh is shifted so that it becomes the origin.
+
+    Returns:
+        ``(mesh, info)``: a watertight mesh with outward normals in O (metres), and
+        facts for people (``source``, ``scale``, ``repaired``, ``extents``...).
+
+    Raises:
+        MeshError: one line naming the file and the problem.
+        ConfigError: bad ``scale`` / ``units`` / ``grasp_point``.
+    """
+    path = Path(path)
+    factor = unit_scale(scale, units)
+    if not path.exists():
+        raise MeshError(f"{path}: no such file")
+    if not path.is_file():
+        raise MeshError(f"{path}: not a file")
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise MeshError(f"{path}: unsupported mesh format {suffix or '(none)'!r}; expected one of {', '.join(FORMATS)}")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) == 0:
+        raise MeshError(f"{path}: empty file")
+    if suffix == ".stl":
+        _check_binary_stl(path, data)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types on bad input
+        raise MeshError(f"{path}: unreadable or truncated {suffix[1:].upper()} ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or len(loaded.vertices) == 0:
+        raise MeshError(f"{path}: the file holds no triangles (empty mesh)")
+    mesh = trimesh.Trimesh(np.asarray(loaded.vertices, dtype=float) * factor, np.asarray(loaded.faces), process=False)
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError(f"{path}: vertex coordinates include NaN or infinity")
+
+    extent = float(np.max(mesh.extents))
+    if extent > MAX_EXTENT:
+        raise MeshError(f"{path}: largest extent is {extent:.3g} m after scaling, too large for a hand-held object; {_units_hint(extent)}")
+    if extent < MIN_EXTENT:
+        raise MeshError(
+            f"{path}: largest extent is {extent * 1e3:.3g} mm after scaling, too small for a hand-held object; check --units / --scale"
+        )
+
+    repairs: list[str] = []
+    mesh.merge_vertices()
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0:
+        raise MeshError(f"{path}: degenerate mesh: every triangle has zero area")
+    if not mesh.is_watertight:
+        trimesh.repair.fix_winding(mesh)
+        trimesh.repair.fill_holes(mesh)
+        if not mesh.is_watertight:
+            n_open = int(np.sum(np.bincount(mesh.edges_unique_inverse, minlength=len(mesh.edges_unique)) == 1))
+            raise MeshError(
+                f"{path}: mesh is not watertight ({n_open} open edges) and could not be repaired; close its holes in a mesh editor"
+            )
+        repairs.append("filled holes")
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+        repairs.append("fixed winding")
+    if abs(mesh.volume) < MIN_VOLUME:
+        raise MeshError(f"{path}: degenerate mesh: volume {abs(mesh.volume):.3g} m^3 (flat or collapsed)")
+    if mesh.volume < 0:
+        mesh.invert()
+        repairs.append("inverted inside-out normals")
+    if repairs:
+        warnings.warn(f"{path}: mesh repaired ({', '.join(repairs)})", ModelWarning, stacklevel=2)
+
+    if grasp_point is not None:
+        gp = np.asarray(grasp_point, dtype=float).reshape(-1)
+        if gp.shape != (3,) or not np.all(np.isfinite(gp)):
+            raise ConfigError(f"grasp point {grasp_point!r}: expected three finite numbers (m)")
+        mesh.apply_translation(-gp)
+    info = {
+        "source": str(path),
+        "units": units or "m",
+        "scale": factor,
+        "grasp_point": None if grasp_point is None else [float(v) for v in np.asarray(grasp_point, float).reshape(3)],
+        "repaired": repairs or None,
+        "extents": [float(v) for v in mesh.extents],
+    }
+    return mesh, info
