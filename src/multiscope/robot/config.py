@@ -19,7 +19,8 @@ File format (JSON, ``"format": "multiscope.robot", "version": 1``)::
       "joint_names": [7 names, base to tip],
       "finger_joint_names": [2 names],   # optional; each finger opens by width/2
       "max_gripper_width": 0.08,          # m
-      "home": [7 joint positions, rad]
+      "home": [7 joint positions, rad],
+      "ik_seeds": [[7 rad], ...]          # optional: IK starting points (after home)
     }
 
 Frames: W is the world (table) frame; ``W_T_base`` places an arm's URDF base link;
@@ -28,9 +29,12 @@ direction, z out through the fingertips (DESIGN.md). ``ArmConfig.fk(q)`` gives
 ``W_T_E``; nothing here needs PyBullet.
 
 The default set-up (``robot/data/bimanual_panda.json``, :func:`load_robot_config`
-with no argument) is two Pandas on one table, bases 1.1 m apart on the world x axis,
-facing each other: the tool arm at x = -0.55 m presents the tool upright above the
-table centre, the probe arm at x = +0.55 m (yawed by pi) pokes it.
+with no argument) is two Pandas on one table (top at z = 0), bases 1.1 m apart on
+the world x axis, facing each other. The tool arm (base at x = -0.55 m) holds the
+tool still at its home configuration, the presentation pose: E at (0, 0, 0.42) m,
+the tool reaching sideways (E z = +y_W), its flat face toward the probe arm
+(E y = +x_W), E x up. Every in-plane face normal of a tool then faces a direction
+the probe arm (base at x = +0.55 m, yawed by pi) can poke from.
 """
 
 from __future__ import annotations
@@ -86,6 +90,7 @@ class ArmConfig:
         finger_joint_names: the hand's finger joints (each at width/2).
         max_gripper_width: metres.
         home: ``(7,)`` rad, the arm's resting (for the tool arm: presentation) configuration.
+        ik_seeds: ``(K, 7)`` rad, further IK starting points (home is always tried first).
         raw: the arm's entry as read, for writing back into episodes.
     """
 
@@ -99,6 +104,7 @@ class ArmConfig:
     finger_joint_names: tuple[str, ...]
     max_gripper_width: float
     home: np.ndarray
+    ik_seeds: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     raw: dict = field(default_factory=dict)
 
     @cached_property
@@ -206,6 +212,13 @@ def _resolve_urdf(value, where: str, field_name: str, base_dir: Path | None) -> 
     raise ConfigError(f"{where}: {field_name}: URDF {value!r} not found (looked in {[str(c) for c in candidates]})")
 
 
+def _seeds(value, n: int, where: str, field_name: str) -> np.ndarray:
+    if not isinstance(value, list):
+        raise ConfigError(f"{where}: {field_name}: expected a list of {n}-vectors, got {value!r}")
+    rows = [_vec(v, n, where, f"{field_name}[{i}]") for i, v in enumerate(value)]
+    return np.array(rows).reshape(-1, n)
+
+
 def _arm_from_dict(name: str, d, source: str, base_dir: Path | None) -> ArmConfig:
     prefix = f"arms.{name}"
     if not isinstance(d, dict):
@@ -234,6 +247,7 @@ def _arm_from_dict(name: str, d, source: str, base_dir: Path | None) -> ArmConfi
         finger_joint_names=tuple(finger_names),
         max_gripper_width=float(max_width),
         home=_vec(d["home"], len(joint_names), source, f"{prefix}.home"),
+        ik_seeds=_seeds(d.get("ik_seeds", []), len(joint_names), source, f"{prefix}.ik_seeds"),
         raw=d,
     )
     chain = arm.chain  # parses the URDF: errors name the URDF file

@@ -50,11 +50,14 @@ def solve_ik(
     max_iters: int = 200,
     damping: float = 1e-2,
     limit_margin: float = 0.02,
+    null_gain: float = 0.1,
 ) -> np.ndarray:
     """Joint positions ``(n_dof,)`` that put the arm's E frame at ``W_T_E_target``.
 
     Damped least squares on the E-frame Jacobian, joints clamped ``limit_margin``
-    (rad) inside their URDF limits, a small null-space pull toward ``q_start``.
+    (rad) inside their URDF limits, a null-space pull (gain ``null_gain``) toward
+    ``q_start`` while far from the target (it is switched off within 10x the tolerance,
+    where damping would let it leave an error floor).
 
     Args:
         arm: a :class:`multiscope.robot.config.ArmConfig`.
@@ -86,7 +89,8 @@ def solve_ik(
         J_pinv = J.T @ np.linalg.solve(JJt, eye6)
         dq = J_pinv @ err
         null = np.eye(len(q)) - J_pinv @ J
-        dq += null @ (0.1 * (q_rest - q))
+        if dp > 10 * pos_tol or dr > 10 * rot_tol:
+            dq += null @ (null_gain * (q_rest - q))
         q = np.clip(q + dq, lower, upper)
     dp, dr, q_best = best
     if dp <= pos_tol and dr <= rot_tol:
@@ -102,3 +106,83 @@ def solve_ik(
         f"{np.round(W_T_E_target[:3, 3], 3).tolist()} m"
         + (f"; joints at their limits: {', '.join(at_limit)}" if at_limit else "; out of reach or at a singularity")
     )
+
+
+def solve_ik_pointing(
+    arm,
+    point_W: np.ndarray,
+    axis_W: np.ndarray,
+    point_E: np.ndarray,
+    axis_E: np.ndarray,
+    q_start: np.ndarray,
+    *,
+    pos_tol: float = 1e-3,
+    rot_tol: float = np.deg2rad(1.0),
+    max_iters: int = 150,
+    damping: float = 1e-2,
+    limit_margin: float = 0.02,
+) -> np.ndarray:
+    """Joint positions that put a point fixed in E at ``point_W`` and a direction fixed in E along ``axis_W``.
+
+    A 5-D task (the roll about the axis is free, so the solver settles on the roll
+    nearest ``q_start``): used to put the probe's tip on a contact point with the
+    probe's axis along the push direction.
+
+    Args:
+        arm: a :class:`multiscope.robot.config.ArmConfig`.
+        point_W: ``(3,)`` target position (m, world). axis_W: ``(3,)`` target unit direction (world).
+        point_E: ``(3,)`` the point in E (m). axis_E: ``(3,)`` the unit direction in E.
+        q_start: ``(7,)`` rad, initial guess.
+        pos_tol, rot_tol: metres / radians, checked on the result.
+    Raises:
+        UnreachableError: the best configuration found misses either tolerance.
+    """
+    point_W = np.asarray(point_W, dtype=float)
+    axis_W = np.asarray(axis_W, dtype=float) / np.linalg.norm(axis_W)
+    point_E = np.asarray(point_E, dtype=float)
+    axis_E = np.asarray(axis_E, dtype=float) / np.linalg.norm(axis_E)
+    lower = arm.chain.lower + limit_margin
+    upper = arm.chain.upper - limit_margin
+    q = np.clip(np.asarray(q_start, dtype=float).copy(), lower, upper)
+    E_T_point = np.eye(4)
+    E_T_point[:3, 3] = point_E
+    best = (np.inf, np.inf, q.copy())
+    eye = np.eye(6)
+    for _ in range(max_iters):
+        W_T_E = arm.fk(q)
+        p_now = W_T_E[:3, :3] @ point_E + W_T_E[:3, 3]
+        a_now = W_T_E[:3, :3] @ axis_E
+        dp_vec = point_W - p_now
+        cross = np.cross(a_now, axis_W)
+        dp = float(np.linalg.norm(dp_vec))
+        dr = float(np.arctan2(np.linalg.norm(cross), np.dot(a_now, axis_W)))
+        if dp + 0.05 * dr < best[0] + 0.05 * best[1]:
+            best = (dp, dr, q.copy())
+        if dp < 0.1 * pos_tol and dr < 0.1 * rot_tol:
+            break
+        sin = np.linalg.norm(cross)
+        w = cross / sin * dr if sin > 1e-12 else (np.zeros(3) if dr < 1.0 else _perpendicular(a_now) * dr)
+        err = np.concatenate([dp_vec, w])
+        scale = min(1.0, 0.1 / max(dp, 1e-12), 0.5 / max(dr, 1e-12))
+        err = err * scale
+        J = arm.jacobian(q, E_T_point)
+        # Drop the rotation about the (current) axis: that roll is free.
+        P = np.eye(3) - np.outer(a_now, a_now)
+        J[3:] = P @ J[3:]
+        err[3:] = P @ err[3:]
+        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * eye, err)
+        q = np.clip(q + dq, lower, upper)
+    dp, dr, q_best = best
+    if dp <= pos_tol and dr <= rot_tol:
+        return q_best
+    raise UnreachableError(
+        f"arm {arm.name!r}: IK missed the target by {dp * 1000:.1f} mm / {np.rad2deg(dr):.1f} deg "
+        f"(tolerance {pos_tol * 1000:.1f} mm / {np.rad2deg(rot_tol):.1f} deg) for point "
+        f"{np.round(point_W, 3).tolist()} m, axis {np.round(axis_W, 2).tolist()}"
+    )
+
+
+def _perpendicular(v: np.ndarray) -> np.ndarray:
+    other = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(v, other)
+    return u / np.linalg.norm(u)

@@ -1,0 +1,31 @@
+"""The PyBullet simulator that produces episodes (optional extra: ``pip install multiscope[sim]``).
+
+- :mod:`multiscope.sim.world`     two Pandas on a table holding the objects at their true poses
+- :mod:`multiscope.sim.actions`   pokes: named sets per built-in tool, seeded random ones, IK and checks
+- :mod:`multiscope.sim.wrench`    the wrist wrench a robot reports (J^T f, then pinv(J_E^T)), noise
+- :mod:`multiscope.sim.simulate`  :func:`simulate_episode` -> (Episode, Truth)
+- :mod:`multiscope.sim.render`    a picture of a poke (TinyRenderer) with the contact and force drawn
+
+Only this package imports PyBullet; the estimator never imports it. Names are
+loaded lazily, so ``import multiscope.sim`` itself does not need PyBullet.
+"""
+
+from __future__ import annotations
+
+__all__ = ["simulate_episode", "render_scene", "SimWorld"]
+
+
+def __getattr__(name: str):
+    if name == "simulate_episode":
+        from multiscope.sim.simulate import simulate_episode
+
+        return simulate_episode
+    if name == "render_scene":
+        from multiscope.sim.render import render_scene
+
+        return render_scene
+    if name == "SimWorld":
+        from multiscope.sim.world import SimWorld
+
+        return SimWorld
+    raise AttributeError(f"module 'multiscope.sim' has no attribute {name!r}")

@@ -1,0 +1,292 @@
+"""The PyBullet world: two Pandas on a table, each holding an object at its true in-hand pose.
+
+PyBullet runs in DIRECT mode (no window). The world is *kinematic*: it is never
+stepped. Arms are set with ``resetJointState``; each object is a mass-less body
+built from its mesh and rigidly attached to its hand by placing it, after every
+arm move, at ``W_T_hand (PyBullet link state) @ hand_T_E @ E_T_O``. This keeps
+the object exactly at its true in-hand pose (a fixed constraint plus stepping
+would let it drift by the solver's tolerance). Collisions are disabled between
+the two objects (the probe passes through the tool where the poke asks it to)
+and between each object and its own hand.
+
+PyBullet facts relied on (checked in ``tests/test_sim_world.py``):
+
+- ``calculateJacobian(localPosition=...)`` takes the point in the URDF link frame
+  (not the inertial frame) and, for a fixed-base robot, returns the Jacobian in
+  the robot's *base* frame, not the world: rotate by ``W_R_base``.
+- ``getLinkState(...)[4:6]`` is the URDF link frame in the world (``[0:2]`` is the
+  centre of mass).
+
+Only :mod:`multiscope.sim` imports PyBullet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+from scipy.spatial.transform import Rotation
+
+from multiscope.errors import ConfigError
+from multiscope.models.object_model import ObjectModel
+from multiscope.robot.config import RobotConfig, load_robot_config
+from multiscope.transforms import invert, pose2d_to_matrix, transform_points
+
+ARMS = ("tool", "probe")
+PANDA_URDF = "franka_panda/panda.urdf"
+HAND_LINK = 8  # panda_hand in pybullet_data's panda.urdf
+N_ARM_JOINTS = 7
+FINGER_JOINTS = (9, 10)
+
+# Panda finger pad, in E (metres): 21 mm wide along x (finger mesh), taken as
+# 18 mm long along z, centred on E's origin.
+PAD_HALF_X = 0.0105
+PAD_HALF_Z = 0.009
+# The palm face (where the fingers attach, 0.0584 m out of panda_hand) in E.
+PALM_Z_E = 0.0584 - 0.1034
+#: Smallest fraction of the pad area the object's mid-plane section must cover.
+MIN_PAD_COVERAGE = 0.25
+
+TABLE_HALF_EXTENTS = (0.9, 0.45, 0.02)  # m; its top face is the world's z = 0
+
+
+def matrix_to_pos_quat(T: np.ndarray) -> tuple[list[float], list[float]]:
+    """``(4, 4)`` -> PyBullet ``(position, quaternion xyzw)``."""
+    return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
+
+
+def pos_quat_to_matrix(pos, quat) -> np.ndarray:
+    """PyBullet ``(position, quaternion xyzw)`` -> ``(4, 4)``."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(quat).as_matrix()
+    T[:3, 3] = pos
+    return T
+
+
+def pad_coverage(model: ObjectModel, pose: np.ndarray, n: int = 15) -> float:
+    """Fraction of the finger pad (in E's x-z plane, y = 0) that lies inside the object.
+
+    Args:
+        model: the held object.
+        pose: ``(3,)`` in-hand pose ``[x, z, theta]`` (m, m, rad).
+        n: grid points per side of the pad.
+    """
+    xs = np.linspace(-PAD_HALF_X, PAD_HALF_X, n)
+    zs = np.linspace(-PAD_HALF_Z, PAD_HALF_Z, n)
+    grid_E = np.stack(np.meshgrid(xs, [0.0], zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid_O = transform_points(invert(pose2d_to_matrix(pose)), grid_E)
+    distance, _ = model.sdf(grid_O)
+    return float(np.mean(np.asarray(distance) < 0.0))
+
+
+def grasp_problem(model: ObjectModel, pose: np.ndarray) -> str | None:
+    """Why ``pose`` is not a valid grasp of ``model`` (None if it is).
+
+    Valid: the object covers at least ``MIN_PAD_COVERAGE`` of the finger pad, and no
+    point of it reaches behind the palm face (``z_E < PALM_Z_E``).
+    """
+    coverage = pad_coverage(model, pose)
+    if coverage < MIN_PAD_COVERAGE:
+        return (
+            f"the object covers {coverage:.0%} of the finger pad (needs {MIN_PAD_COVERAGE:.0%}): "
+            "it would not be between the fingers"
+        )
+    vertices_E = transform_points(pose2d_to_matrix(pose), np.asarray(model.mesh.vertices))
+    lowest = float(vertices_E[:, 2].min())
+    if lowest < PALM_Z_E - 1e-3:
+        return f"the object reaches {1000 * (PALM_Z_E - lowest):.1f} mm into the palm (z_E = {lowest:.4f} m)"
+    return None
+
+
+@dataclass
+class HeldObject:
+    """An object body and where it sits in its hand."""
+
+    model: ObjectModel
+    body: int
+    E_T_O: np.ndarray  # (4, 4)
+
+
+class SimWorld:
+    """Two Pandas from ``pybullet_data`` and their held objects, in a PyBullet DIRECT client.
+
+    Use as a context manager (or call :meth:`close`). Joint positions are set, never
+    simulated; see the module docstring.
+    """
+
+    def __init__(self, robot: RobotConfig | None = None, *, table: bool = True):
+        self.robot = robot if robot is not None else load_robot_config()
+        self.client = p.connect(p.DIRECT)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        self.bodies: dict[str, int] = {}
+        self.held: dict[str, HeldObject] = {}
+        self.q: dict[str, np.ndarray] = {}
+        self.widths: dict[str, float] = {}
+        for arm_name in ARMS:
+            arm = self.robot.arm(arm_name)
+            pos, quat = matrix_to_pos_quat(arm.W_T_base)
+            body = p.loadURDF(
+                PANDA_URDF, pos, quat, useFixedBase=True,
+                flags=p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES, physicsClientId=self.client,
+            )
+            names = tuple(p.getJointInfo(body, j, physicsClientId=self.client)[1].decode() for j in range(N_ARM_JOINTS))
+            if names != arm.joint_names:
+                raise ConfigError(f"robot config arms.{arm_name}.joint_names {arm.joint_names} != PyBullet's {names}")
+            self.bodies[arm_name] = body
+            self.set_arm(arm_name, arm.home)
+            self.set_gripper(arm_name, arm.max_gripper_width)
+        self.table: int | None = None
+        if table:
+            visual = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS, rgbaColor=[0.55, 0.42, 0.3, 1.0], physicsClientId=self.client
+            )
+            collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF_EXTENTS, physicsClientId=self.client)
+            self.table = p.createMultiBody(
+                0.0, collision, visual, basePosition=[0, 0, -TABLE_HALF_EXTENTS[2]], physicsClientId=self.client
+            )
+
+    # ------------------------------------------------------------------ life cycle
+    def close(self) -> None:
+        if self.client is not None and p.isConnected(self.client):
+            p.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> "SimWorld":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ arms
+    def set_arm(self, arm_name: str, q: np.ndarray) -> None:
+        """Set the 7 arm joints (rad) and carry the held object along."""
+        q = np.asarray(q, dtype=float)
+        body = self.bodies[arm_name]
+        for j in range(N_ARM_JOINTS):
+            p.resetJointState(body, j, float(q[j]), physicsClientId=self.client)
+        self.q[arm_name] = q.copy()
+        self._place(arm_name)
+
+    def set_gripper(self, arm_name: str, width: float) -> None:
+        """Open the fingers to ``width`` metres (each finger at ``width / 2``)."""
+        body = self.bodies[arm_name]
+        for j in FINGER_JOINTS:
+            p.resetJointState(body, j, 0.5 * float(width), physicsClientId=self.client)
+        self.widths[arm_name] = float(width)
+
+    def link_pose(self, arm_name: str, link: int = HAND_LINK) -> np.ndarray:
+        """``W_T_link`` ``(4, 4)`` of a link's URDF frame, from PyBullet's link state."""
+        state = p.getLinkState(
+            self.bodies[arm_name], link, computeForwardKinematics=True, physicsClientId=self.client
+        )
+        return pos_quat_to_matrix(state[4], state[5])
+
+    def W_T_E(self, arm_name: str) -> np.ndarray:
+        """E's pose in the world as PyBullet has it (hand link state @ ``ee_T_E``)."""
+        return self.link_pose(arm_name) @ self.robot.arm(arm_name).ee_T_E
+
+    def hand_point_jacobian(self, arm_name: str, point_W: np.ndarray) -> np.ndarray:
+        """PyBullet's ``(3, 7)`` linear Jacobian, in W, of a point fixed to the hand link.
+
+        Args:
+            point_W: ``(3,)`` the point (m, world) at the current configuration.
+        """
+        body = self.bodies[arm_name]
+        W_T_hand = self.link_pose(arm_name)
+        local = (invert(W_T_hand) @ np.append(point_W, 1.0))[:3]
+        q_all = list(self.q[arm_name]) + [0.5 * self.widths[arm_name]] * 2
+        zeros = [0.0] * len(q_all)
+        linear, _ = p.calculateJacobian(body, HAND_LINK, local.tolist(), q_all, zeros, zeros, physicsClientId=self.client)
+        W_R_base = self.robot.arm(arm_name).W_T_base[:3, :3]
+        return W_R_base @ np.asarray(linear)[:, :N_ARM_JOINTS]
+
+    def hand_frame_jacobian(self, arm_name: str, point_W: np.ndarray) -> np.ndarray:
+        """PyBullet's ``(6, 7)`` geometric Jacobian ``[v; w]`` in W at a point fixed to the hand."""
+        body = self.bodies[arm_name]
+        W_T_hand = self.link_pose(arm_name)
+        local = (invert(W_T_hand) @ np.append(point_W, 1.0))[:3]
+        q_all = list(self.q[arm_name]) + [0.5 * self.widths[arm_name]] * 2
+        zeros = [0.0] * len(q_all)
+        linear, angular = p.calculateJacobian(
+            body, HAND_LINK, local.tolist(), q_all, zeros, zeros, physicsClientId=self.client
+        )
+        W_R_base = self.robot.arm(arm_name).W_T_base[:3, :3]
+        J = np.vstack([np.asarray(linear)[:, :N_ARM_JOINTS], np.asarray(angular)[:, :N_ARM_JOINTS]])
+        return np.vstack([W_R_base @ J[:3], W_R_base @ J[3:]])
+
+    # ------------------------------------------------------------------ objects
+    def hold(self, arm_name: str, model: ObjectModel, pose: np.ndarray, *, color=None) -> HeldObject:
+        """Put ``model`` in an arm's hand at in-hand pose ``pose`` ``[x, z, theta]`` (in E).
+
+        Closes the fingers to ``model.grasp_width``.
+
+        Raises:
+            ConfigError: the pose would not keep the object between the finger pads
+            (see :func:`grasp_problem`), or the grasp width exceeds the gripper's.
+        """
+        pose = np.asarray(pose, dtype=float)
+        problem = grasp_problem(model, pose)
+        if problem:
+            raise ConfigError(
+                f"{arm_name} offset {np.round(pose, 4).tolist()} for {model.name!r}: {problem}"
+            )
+        arm = self.robot.arm(arm_name)
+        if not 0 < model.grasp_width <= arm.max_gripper_width:
+            raise ConfigError(
+                f"{model.name!r}: grasp_width {model.grasp_width} m is outside the {arm_name} gripper's "
+                f"0..{arm.max_gripper_width} m"
+            )
+        if arm_name in self.held:
+            p.removeBody(self.held[arm_name].body, physicsClientId=self.client)
+        vertices = np.asarray(model.mesh.vertices, dtype=float)
+        indices = np.asarray(model.mesh.faces, dtype=int).reshape(-1)
+        rgba = color or ([0.25, 0.45, 0.85, 1.0] if arm_name == "tool" else [0.85, 0.35, 0.2, 1.0])
+        visual = p.createVisualShape(
+            p.GEOM_MESH, vertices=vertices.tolist(), indices=indices.tolist(), rgbaColor=rgba,
+            physicsClientId=self.client,
+        )
+        collision = p.createCollisionShape(
+            p.GEOM_MESH, vertices=vertices.tolist(), physicsClientId=self.client
+        )  # convex hull: only for filtering, the world is never stepped
+        body = p.createMultiBody(0.0, collision, visual, physicsClientId=self.client)
+        self.held[arm_name] = HeldObject(model=model, body=body, E_T_O=pose2d_to_matrix(pose))
+        self.set_gripper(arm_name, model.grasp_width)
+        # No collisions with its own hand, nor between the two objects.
+        hand_body = self.bodies[arm_name]
+        for link in range(-1, p.getNumJoints(hand_body, physicsClientId=self.client)):
+            p.setCollisionFilterPair(hand_body, body, link, -1, 0, physicsClientId=self.client)
+        other = "probe" if arm_name == "tool" else "tool"
+        if other in self.held:
+            p.setCollisionFilterPair(self.held[other].body, body, -1, -1, 0, physicsClientId=self.client)
+        self._place(arm_name)
+        return self.held[arm_name]
+
+    def _place(self, arm_name: str) -> None:
+        held = self.held.get(arm_name)
+        if held is None:
+            return
+        pos, quat = matrix_to_pos_quat(self.W_T_E(arm_name) @ held.E_T_O)
+        p.resetBasePositionAndOrientation(held.body, pos, quat, physicsClientId=self.client)
+
+    def object_pose(self, arm_name: str) -> np.ndarray:
+        """``W_T_O`` ``(4, 4)`` of a held object, read back from PyBullet's body state."""
+        pos, quat = p.getBasePositionAndOrientation(self.held[arm_name].body, physicsClientId=self.client)
+        return pos_quat_to_matrix(pos, quat)
+
+    def finger_gap(self, arm_name: str) -> float:
+        """Distance (m) between the two finger links' frames along the hand's y, from link states."""
+        left = self.link_pose(arm_name, FINGER_JOINTS[0])
+        right = self.link_pose(arm_name, FINGER_JOINTS[1])
+        y_hand = self.link_pose(arm_name)[:3, 1]
+        return float(np.dot(left[:3, 3] - right[:3, 3], y_hand))
+
+    def objects_collide(self) -> bool:
+        """Whether PyBullet reports any contact between the two objects (should stay False)."""
+        if not ("tool" in self.held and "probe" in self.held):
+            return False
+        p.performCollisionDetection(physicsClientId=self.client)
+        return bool(
+            p.getContactPoints(self.held["tool"].body, self.held["probe"].body, physicsClientId=self.client)
+        )

@@ -1,0 +1,71 @@
+"""The wrist wrench a robot would report for a poke, and sensor noise (paper Sec. IV-C).
+
+A robot does not measure the contact force; it measures joint torques. For a
+point force ``f_W`` at ``c_W`` on an object held rigidly in the hand, the joint
+torques it causes are ``tau = J_c(q)^T f_W``, ``J_c`` the ``(3, 7)`` linear Jacobian
+of the hand-link point at ``c_W`` (taken from PyBullet). Franka's estimated
+external wrench (``O_F_ext_hat_K``) inverts that through the end-effector
+Jacobian: ``Gamma_W = pinv(J_E(q)^T) tau`` with ``J_E`` the ``(6, 7)`` geometric
+Jacobian ``[v; w]`` at E's origin (from our own kinematics, the robot's model).
+Rotated into E, ``Gamma_EE = [R_EW F_W; R_EW T_W]``: force and torque about E's
+origin, in E (N, N·m). For a 7-joint arm away from singularities ``J_E^T`` has full
+column rank and this recovers the analytic ``[f_E; r_E x f_E]`` exactly (up to
+rounding), which ``tests/test_sim_wrench.py`` checks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def analytic_wrench(contact_E: np.ndarray, force_E: np.ndarray) -> np.ndarray:
+    """``[f; r x f]`` ``(6,)`` for a point force ``force_E`` (N) at ``contact_E`` (m), both in E."""
+    contact_E = np.asarray(contact_E, dtype=float)
+    force_E = np.asarray(force_E, dtype=float)
+    return np.concatenate([force_E, np.cross(contact_E, force_E)])
+
+
+def wrench_from_joint_torques(tau: np.ndarray, J_E_W: np.ndarray, W_T_E: np.ndarray) -> np.ndarray:
+    """Estimated external wrench ``Gamma_EE`` ``(6,)`` at E, in E, from joint torques.
+
+    Args:
+        tau: ``(7,)`` joint torques (N·m) caused by the external force.
+        J_E_W: ``(6, 7)`` geometric Jacobian ``[v; w]`` of E's origin, world frame.
+        W_T_E: ``(4, 4)`` E's pose.
+    """
+    gamma_W = np.linalg.pinv(J_E_W.T) @ np.asarray(tau, dtype=float)
+    R_EW = W_T_E[:3, :3].T
+    return np.concatenate([R_EW @ gamma_W[:3], R_EW @ gamma_W[3:]])
+
+
+def recorded_wrench(world, arm_name: str, contact_W: np.ndarray, force_W: np.ndarray) -> np.ndarray:
+    """``Gamma_EE`` ``(6,)`` that arm reports for ``force_W`` (N, world) applied at ``contact_W`` (m, world).
+
+    The arm's current configuration (``world.q[arm_name]``) is used; the contact point
+    is fixed to the hand link through the held object.
+    """
+    J_c = world.hand_point_jacobian(arm_name, np.asarray(contact_W, dtype=float))  # (3, 7), PyBullet
+    tau = J_c.T @ np.asarray(force_W, dtype=float)
+    arm = world.robot.arm(arm_name)
+    W_T_E, J_E = arm.fk_jacobian(world.q[arm_name])
+    return wrench_from_joint_torques(tau, J_E, W_T_E)
+
+
+def add_wrench_noise(
+    wrench: np.ndarray, level: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian noise per Sec. IV-C: ``sigma_F = level*|F|``, ``sigma_T = level*|T|`` per axis.
+
+    Args:
+        wrench: ``(6,)`` ``[F; T]`` (N, N·m).
+        level: ``n`` as a fraction (0.05 for 5 %); 0 leaves the wrench as it is.
+        rng: the noise stream.
+    Returns:
+        ``(noisy (6,), covariance (6, 6))`` with covariance ``diag(sigma_F^2 x3, sigma_T^2 x3)``.
+    """
+    wrench = np.asarray(wrench, dtype=float)
+    sigma_F = level * float(np.linalg.norm(wrench[:3]))
+    sigma_T = level * float(np.linalg.norm(wrench[3:]))
+    sigma = np.array([sigma_F] * 3 + [sigma_T] * 3)
+    noisy = wrench + rng.standard_normal(6) * sigma
+    return noisy, np.diag(sigma**2)
