@@ -3,7 +3,8 @@
 Prints problems/s for
 
 * the batched exact solver (``multiscope.estimator.cone_qp.solve_contact_wrench``)
-  at N = 1e5 and 1e6, n_fc = 8, one thread and one thread per CPU;
+  at N = 1e5 and 1e6, n_fc = 8: its numpy kernel (the reference) and its
+  optional numba kernel, one thread and one thread per CPU;
 * a per-problem ``scipy.optimize.nnls`` loop (whitened 6 x n_fc problems built
   beforehand, vectorised, outside the timer: only the solver calls are timed);
 * a per-problem cvxpy loop, one small QP built and solved at a time (the way
@@ -102,27 +103,42 @@ def main() -> None:
     print(f"n_fc = {N_FC}, mu = {MU}, float64, {cpus} CPU(s), numpy {np.__version__}")
     print(f"load average at start: {os.getloadavg()[0]:.2f} (other work on the machine slows every line)")
 
+    try:
+        import numba  # noqa: F401
+
+        backends = ["numpy", "numba"]
+    except ImportError:
+        backends = ["numpy"]
+        print("numba not installed: timing the numpy kernel only")
     rates = {}
     for n in sizes:
         problems = make_problems(n, rng)
-        solve_contact_wrench(*problems[:2], *problems[2:])  # warm up
-        for workers in sorted({1, cpus}):
-            dt = time_best(lambda: solve_contact_wrench(*problems, workers=workers), 3 if n <= 200_000 else 2)
-            rates[(n, workers)] = n / dt
-            print(f"batched  N = {n:>9,d}  workers = {workers}: {n / dt:12,.0f} problems/s ({dt * 1e3:8.1f} ms)")
+        for backend in backends:
+            solve_contact_wrench(*problems, backend=backend)  # warm up (numba: compile or load)
+            for workers in sorted({1, cpus}):
+                dt = time_best(
+                    lambda: solve_contact_wrench(*problems, workers=workers, backend=backend),
+                    5 if n <= 200_000 else 3,
+                )
+                rates[(backend, n, workers)] = n / dt
+                print(
+                    f"batched {backend:5s}  N = {n:>9,d}  workers = {workers}: "
+                    f"{n / dt:12,.0f} problems/s ({dt * 1e3:8.1f} ms, best of runs)"
+                )
 
     # Peak memory of one batched solve at the largest size.
     n = sizes[-1]
     problems = make_problems(n, rng)
     input_bytes = sum(np.asarray(a).nbytes for a in problems)
-    tracemalloc.start()
-    solve_contact_wrench(*problems, workers=cpus)
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    print(
-        f"peak memory, batched N = {n:,d}: {peak / 2**20:.1f} MiB allocated by the solve "
-        f"(outputs {n * (N_FC + 3 + 6 + 1) * 8 / 2**20:.1f} MiB; inputs {input_bytes / 2**20:.1f} MiB not counted)"
-    )
+    for backend in backends:
+        tracemalloc.start()
+        solve_contact_wrench(*problems, workers=cpus, backend=backend)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        print(
+            f"peak memory, batched {backend} N = {n:,d}, workers = {cpus}: {peak / 2**20:.1f} MiB allocated "
+            f"(of which outputs {n * (N_FC + 3 + 6 + 1) * 8 / 2**20:.1f} MiB; inputs, {input_bytes / 2**20:.1f} MiB, not counted)"
+        )
 
     # Per-problem references on a sample, and the batched solver's error there.
     points_E, generators, wrench, whitening = make_problems(n_nnls, rng)
@@ -132,14 +148,16 @@ def main() -> None:
     dt_nnls = time.perf_counter() - t0
     rate_nnls = n_nnls / dt_nnls
     print(f"scipy nnls loop, {n_nnls:,d} problems: {rate_nnls:12,.0f} problems/s")
-    sol = solve_contact_wrench(points_E, generators, wrench, whitening)
+    sol = solve_contact_wrench(points_E, generators, wrench, whitening, backend="numpy")
+    sol_fast = solve_contact_wrench(points_E, generators, wrench, whitening)
     alpha_nnls = np.stack([nnls(WB[i], Wg, maxiter=1000)[0] for i in range(min(n_nnls, 5000))])
     B = np.linalg.solve(whitening, WB[: alpha_nnls.shape[0]])
     pred_nnls = np.einsum("nij,nj->ni", B, alpha_nnls)
     print(
         f"max |loss - loss_nnls| = {np.max(np.abs(sol.loss - loss_nnls)):.2e} "
         f"(losses up to {np.max(loss_nnls):.3g}; max relative {np.max(np.abs(sol.loss - loss_nnls) / np.maximum(loss_nnls, 1e-300)):.1e}); "
-        f"max |B alpha - B alpha_nnls| = {np.max(np.abs(sol.predicted_wrench[: len(pred_nnls)] - pred_nnls)):.2e} N or N m"
+        f"max |B alpha - B alpha_nnls| = {np.max(np.abs(sol.predicted_wrench[: len(pred_nnls)] - pred_nnls)):.2e} N or N m "
+        f"(numpy kernel; default backend: max |loss - loss_nnls| = {np.max(np.abs(sol_fast.loss - loss_nnls)):.2e})"
     )
 
     try:
@@ -156,10 +174,12 @@ def main() -> None:
             f"(its max |loss - loss_nnls| = {np.max(np.abs(loss_cvx - loss_nnls[:n_cvxpy])):.1e}, solver tolerances)"
         )
 
-    best = max(rates.values())
-    print(f"speed-up of the batched solver (best rate {best:,.0f}/s): "
-          f"x{best / rate_nnls:,.0f} vs the nnls loop"
-          + (f", x{best / rate_cvx:,.0f} vs the cvxpy loop" if rate_cvx else ""))
+    for backend in backends:
+        best = max(v for (b, _, _), v in rates.items() if b == backend)
+        print(
+            f"speed-up, batched {backend} (best rate {best:,.0f}/s): x{best / rate_nnls:,.0f} vs the nnls loop"
+            + (f", x{best / rate_cvx:,.0f} vs the cvxpy loop" if rate_cvx else "")
+        )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"process max RSS: {rss:.0f} MiB")
 

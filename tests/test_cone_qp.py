@@ -14,6 +14,18 @@ from multiscope.estimator.cone_qp import (
 
 TOL = 1e-8
 
+try:
+    import numba  # noqa: F401
+
+    BACKENDS = ["numpy", "numba"]
+except ImportError:  # the numpy kernel is the reference; numba is optional
+    BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skip(reason="numba not installed"))]
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request):
+    return request.param
+
 
 def wrench_matrix(points_E: np.ndarray, generators: np.ndarray) -> np.ndarray:
     """``B = [D; [r]x D]`` of shape ``(N, 6, n_fc)``, built independently with np.cross."""
@@ -64,8 +76,8 @@ def random_problems(rng, n, n_fc=8, r_scale=0.1):
     return r, D
 
 
-def assert_matches_nnls(r, D, G, W):
-    sol = solve_contact_wrench(r, D, G, W)
+def assert_matches_nnls(r, D, G, W, backend):
+    sol = solve_contact_wrench(r, D, G, W, backend=backend)
     loss_ref, pred_ref = nnls_reference(r, D, G, W)
     np.testing.assert_allclose(sol.loss, loss_ref, rtol=0, atol=TOL)
     np.testing.assert_allclose(sol.predicted_wrench, pred_ref, rtol=0, atol=TOL)
@@ -130,19 +142,17 @@ def test_generators_reject_bad_input(normals, mu, n_fc, match):
 
 
 @pytest.mark.parametrize("whitening_kind", ["identity", "shared", "per_problem"])
-def test_random_problems_match_nnls(whitening_kind):
+def test_random_problems_match_nnls(whitening_kind, backend):
     rng = np.random.default_rng(1)
     n = 1500
     r, D = random_problems(rng, n)
     G = np.hstack([rng.normal(size=(n, 3)) * 3.0, rng.normal(size=(n, 3)) * 0.3])
     W = {"identity": None, "shared": random_whitening(rng), "per_problem": random_whitening(rng, n)}[whitening_kind]
-    assert_matches_nnls(r, D, G, W)
+    assert_matches_nnls(r, D, G, W, backend)
 
 
-def test_degenerate_problems_match_nnls():
-    """Zero, reachable (interior, face, ray), outward wrenches, r = 0, near faces."""
-    rng = np.random.default_rng(2)
-    n_fc = 8
+def degenerate_problems(rng, n_fc=8):
+    """Blocks of 300: zero, interior, face, ray, outward, near-face, r = 0, tiny, far wrenches."""
     blocks = []
     for kind in ["zero", "interior", "face", "ray", "outward", "near_face", "r_zero", "tiny", "far"]:
         n = 300
@@ -174,9 +184,15 @@ def test_degenerate_problems_match_nnls():
         if kind == "zero":
             G = np.zeros_like(G)
         blocks.append((r, D, G))
-    r, D, G = (np.concatenate(x) for x in zip(*blocks))
+    return tuple(np.concatenate(x) for x in zip(*blocks))
+
+
+def test_degenerate_problems_match_nnls(backend):
+    """Zero, reachable (interior, face, ray), outward wrenches, r = 0, near faces."""
+    rng = np.random.default_rng(2)
+    r, D, G = degenerate_problems(rng)
     for W in (None, random_whitening(rng)):
-        sol = assert_matches_nnls(r, D, G, W)
+        sol = assert_matches_nnls(r, D, G, W, backend)
         zero = slice(0, 300)
         assert np.all(sol.alpha[zero] == 0.0) and np.all(sol.loss[zero] == 0.0)
         outward = slice(4 * 300, 5 * 300)
@@ -185,7 +201,20 @@ def test_degenerate_problems_match_nnls():
             np.testing.assert_allclose(sol.loss[outward], 0.5 * np.sum(G[outward] ** 2, axis=1), rtol=1e-14)
 
 
-def test_general_generators_match_nnls():
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba not installed")
+def test_numba_agrees_with_the_numpy_reference():
+    rng = np.random.default_rng(10)
+    r, D, G = degenerate_problems(rng)
+    for W in (None, random_whitening(rng), random_whitening(rng, r.shape[0])):
+        ref = solve_contact_wrench(r, D, G, W, backend="numpy")
+        sol = solve_contact_wrench(r, D, G, W, backend="numba")
+        # Rounding only; the "far" block's 3 m lever arms make M ill-conditioned, hence not 1e-14.
+        for name in ("alpha", "force", "predicted_wrench"):
+            np.testing.assert_allclose(getattr(sol, name), getattr(ref, name), rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(sol.loss, ref.loss, rtol=1e-10, atol=1e-16)
+
+
+def test_general_generators_match_nnls(backend):
     """Cones not built by friction_cone_generators: reversed order, non-unit, n_fc 3 and 5."""
     rng = np.random.default_rng(3)
     for n_fc in (3, 4, 5, 12):
@@ -193,20 +222,20 @@ def test_general_generators_match_nnls():
         r, D = random_problems(rng, n, n_fc)
         D = D[:, ::-1] * rng.uniform(0.2, 5.0, size=(n, n_fc, 1))
         G = np.hstack([rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 0.1])
-        assert_matches_nnls(r, D, G, random_whitening(rng))
+        assert_matches_nnls(r, D, G, random_whitening(rng), backend)
         alpha = rng.uniform(0, 1, size=(n, n_fc))
         f = np.einsum("nk,nkj->nj", alpha, D)
-        assert_matches_nnls(r, D, np.hstack([f, np.cross(r, f)]), None)
+        assert_matches_nnls(r, D, np.hstack([f, np.cross(r, f)]), None, backend)
 
 
-def test_noiseless_wrench_recovers_the_force():
+def test_noiseless_wrench_recovers_the_force(backend):
     rng = np.random.default_rng(4)
     n = 2000
     r, D = random_problems(rng, n)
     f = np.einsum("nk,nkj->nj", rng.uniform(0, 2, size=(n, 8)), D)
     G = np.hstack([f, np.cross(r, f)])
     for W in (None, random_whitening(rng)):
-        sol = solve_contact_wrench(r, D, G, W)
+        sol = solve_contact_wrench(r, D, G, W, backend=backend)
         assert np.max(sol.loss) < 1e-20
         np.testing.assert_allclose(sol.force, f, rtol=0, atol=1e-10)
         assert_consistent(sol, r, D, G, W)
@@ -215,24 +244,25 @@ def test_noiseless_wrench_recovers_the_force():
 # ---------------------------------------------------------------- edges, API
 
 
-def test_empty_batch():
-    sol = solve_contact_wrench(np.zeros((0, 3)), np.zeros((0, 8, 3)), np.zeros(6), np.eye(6))
+def test_empty_batch(backend):
+    sol = solve_contact_wrench(np.zeros((0, 3)), np.zeros((0, 8, 3)), np.zeros(6), np.eye(6), backend=backend)
     assert sol.alpha.shape == (0, 8) and sol.force.shape == (0, 3)
     assert sol.predicted_wrench.shape == (0, 6) and sol.loss.shape == (0,)
 
 
-def test_broadcast_chunking_and_threads_do_not_change_results():
+def test_broadcast_chunking_and_threads_do_not_change_results(backend):
     rng = np.random.default_rng(5)
     n = 5000
     r, D = random_problems(rng, n)
     G = rng.normal(size=6)
     W = random_whitening(rng)
-    ref = solve_contact_wrench(r, D, G, W)
+    ref = solve_contact_wrench(r, D, G, W, backend="numpy", workers=1)
     variants = [
-        solve_contact_wrench(r, D, np.tile(G, (n, 1)), W),
-        solve_contact_wrench(r, D, G, np.broadcast_to(W, (n, 6, 6))),
-        solve_contact_wrench(r, D, G, W, chunk_size=37),
-        solve_contact_wrench(r, D, G, W, chunk_size=1000, workers=2),
+        solve_contact_wrench(r, D, np.tile(G, (n, 1)), W, backend=backend),
+        solve_contact_wrench(r, D, G, np.broadcast_to(W, (n, 6, 6)), backend=backend),
+        solve_contact_wrench(r, D, G, W, chunk_size=37, backend=backend),
+        solve_contact_wrench(r, D, G, W, chunk_size=1000, workers=2, backend=backend),
+        solve_contact_wrench(r, D, G, W, workers=1, backend=backend),
     ]
     for sol in variants:
         for name in ("alpha", "force", "predicted_wrench", "loss"):
@@ -268,9 +298,16 @@ def test_non_finite_input_names_the_argument(bad):
         ({"whitening": np.zeros((6, 6))}, "whitening"),
     ],
 )
-def test_bad_shapes_and_singular_whitening(kwargs, match):
+def test_bad_shapes_and_singular_whitening(kwargs, match, backend):
     rng = np.random.default_rng(8)
     r, D = random_problems(rng, 4)
     args = {"points_E": r, "generators": D, "wrench_E": np.ones(6), "whitening": None} | kwargs
     with pytest.raises(ValueError, match=match):
-        solve_contact_wrench(**args)
+        solve_contact_wrench(**args, backend=backend)
+
+
+def test_unknown_backend():
+    rng = np.random.default_rng(9)
+    r, D = random_problems(rng, 2)
+    with pytest.raises(ValueError, match="backend"):
+        solve_contact_wrench(r, D, np.ones(6), backend="cuda")

@@ -36,6 +36,7 @@ objective values, because it goes into an exponential.
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -482,6 +483,214 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     out_loss *= 0.5
 
 
+# --------------------------------------------------------------------------
+# Optional numba kernel: the same algorithm, one problem at a time, compiled
+# --------------------------------------------------------------------------
+
+_NUMBA_KERNEL = None
+
+
+def _numba_kernel():
+    """The compiled per-problem kernel (built on first use; None without numba).
+
+    It mirrors :func:`_solve_chunk` formula by formula (same candidates, same
+    tie-breaking, same interior decomposition), so the two backends agree to
+    rounding; the numpy kernel is the reference the tests hold it to.
+    """
+    global _NUMBA_KERNEL
+    if _NUMBA_KERNEL is not None:
+        return _NUMBA_KERNEL or None
+    try:
+        import numba
+    except ImportError:
+        _NUMBA_KERNEL = False
+        return None
+
+    # Serial and GIL-free: the caller runs it on slices in its own threads
+    # (no OpenMP pool, so it is fork-safe and thread-safe).
+    @numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+    def kernel(r, D, gamma, W, lo, hi, alpha, force, wrench, loss):  # pragma: no cover - compiled
+        n = D.shape[1]
+        shared_g = gamma.shape[0] == 1
+        shared_w = W.shape[0] == 1
+        if True:
+            ex = np.empty(n + 1)
+            ey = np.empty(n + 1)
+            ez = np.empty(n + 1)
+            g = np.empty(n + 1)
+            h = np.empty(n + 1)
+            WA = np.empty((6, 3))
+            Wg = np.empty(6)
+            res = np.empty(6)
+            for q in range(lo, hi):
+                Wq = W[0] if shared_w else W[q]
+                gq = gamma[0] if shared_g else gamma[q]
+                rx, ry, rz = r[q, 0], r[q, 1], r[q, 2]
+                # W A(r), A = [I; [r]x], and W Gamma.
+                for i in range(6):
+                    w0, w1, w2, w3, w4, w5 = Wq[i, 0], Wq[i, 1], Wq[i, 2], Wq[i, 3], Wq[i, 4], Wq[i, 5]
+                    WA[i, 0] = w0 + w4 * rz - w5 * ry
+                    WA[i, 1] = w1 - w3 * rz + w5 * rx
+                    WA[i, 2] = w2 + w3 * ry - w4 * rx
+                    Wg[i] = w0 * gq[0] + w1 * gq[1] + w2 * gq[2] + w3 * gq[3] + w4 * gq[4] + w5 * gq[5]
+                m11 = m22 = m33 = m12 = m13 = m23 = 0.0
+                bx = by = bz = 0.0
+                for i in range(6):
+                    a0, a1, a2 = WA[i, 0], WA[i, 1], WA[i, 2]
+                    m11 += a0 * a0
+                    m22 += a1 * a1
+                    m33 += a2 * a2
+                    m12 += a0 * a1
+                    m13 += a0 * a2
+                    m23 += a1 * a2
+                    bx += a0 * Wg[i]
+                    by += a1 * Wg[i]
+                    bz += a2 * Wg[i]
+                # Cholesky M = L L^T.
+                l11 = np.sqrt(m11)
+                l21 = m12 / l11
+                l31 = m13 / l11
+                l22 = np.sqrt(m22 - l21 * l21)
+                l32 = (m23 - l31 * l21) / l22
+                l33 = np.sqrt(m33 - l31 * l31 - l32 * l32)
+                if not (l11 > 0.0 and l22 > 0.0 and l33 > 0.0 and np.isfinite(l33)):
+                    loss[q] = np.nan  # reported by the caller
+                    continue
+                c1 = bx / l11
+                c2 = (by - l21 * c1) / l22
+                c3 = (bz - l31 * c1 - l32 * c2) / l33
+                fs3 = c3 / l33
+                fs2 = (c2 - l32 * fs3) / l22
+                fs1 = (c1 - l21 * fs2 - l31 * fs3) / l11
+                for i in range(n + 1):
+                    ii = i if i < n else 0
+                    dx, dy, dz = D[q, ii, 0], D[q, ii, 1], D[q, ii, 2]
+                    ex[i] = dx * l11 + dy * l21 + dz * l31
+                    ey[i] = dy * l22 + dz * l32
+                    ez[i] = dz * l33
+                    g[i] = ex[i] * ex[i] + ey[i] * ey[i] + ez[i] * ez[i]
+                    h[i] = ex[i] * c1 + ey[i] * c2 + ez[i] * c3
+                # Faces and rays; best = first edge with the largest score.
+                best_v = -np.inf
+                best = 0
+                best_face = False
+                best_a = best_b = best_t = 0.0
+                for i in range(n):
+                    gij = ex[i] * ex[i + 1] + ey[i] * ey[i + 1] + ez[i] * ez[i + 1]
+                    det = g[i] * g[i + 1] - gij * gij
+                    na = g[i + 1] * h[i] - gij * h[i + 1]
+                    nb = g[i] * h[i + 1] - gij * h[i]
+                    sf = (na * h[i] + nb * h[i + 1]) / det
+                    if min(na, nb) < 0.0:
+                        sf = -1.0
+                    hp = max(h[i], 0.0)
+                    sr = hp * hp / g[i]
+                    v = max(sf, sr)
+                    if v > best_v:
+                        best_v = v
+                        best = i
+                        best_face = sf >= sr
+                        inv = 1.0 / det
+                        best_a = na * inv
+                        best_b = nb * inv
+                        best_t = hp / g[i]
+                # Interior test: det(d_i, d_i+1, f*) of one sign for all i.
+                d0x, d0y, d0z = D[q, 0, 0], D[q, 0, 1], D[q, 0, 2]
+                d1x, d1y, d1z = D[q, 1, 0], D[q, 1, 1], D[q, 1, 2]
+                mx = d0y * d1z - d0z * d1y
+                my = d0z * d1x - d0x * d1z
+                mz = d0x * d1y - d0y * d1x
+                orient = mx * D[q, 2, 0] + my * D[q, 2, 1] + mz * D[q, 2, 2]
+                lo = np.inf
+                hi = -np.inf
+                for i in range(n):
+                    j = i + 1 if i + 1 < n else 0
+                    dx, dy, dz = D[q, i, 0], D[q, i, 1], D[q, i, 2]
+                    ux = dz * fs2 - dy * fs3
+                    uy = dx * fs3 - dz * fs1
+                    uz = dy * fs1 - dx * fs2
+                    side = ux * D[q, j, 0] + uy * D[q, j, 1] + uz * D[q, j, 2]
+                    lo = min(lo, side)
+                    hi = max(hi, side)
+                inside = lo >= 0.0 if orient > 0.0 else hi <= 0.0
+                for i in range(n):
+                    alpha[q, i] = 0.0
+                if inside:
+                    sx = sy = sz = 0.0
+                    for i in range(n):
+                        sx += D[q, i, 0]
+                        sy += D[q, i, 1]
+                        sz += D[q, i, 2]
+                    best_r = np.inf
+                    jb = 0
+                    for i in range(n):
+                        j = i + 1 if i + 1 < n else 0
+                        ax, ay, az = D[q, i, 0], D[q, i, 1], D[q, i, 2]
+                        cx, cy, cz = D[q, j, 0], D[q, j, 1], D[q, j, 2]
+                        mx = ay * cz - az * cy
+                        my = az * cx - ax * cz
+                        mz = ax * cy - ay * cx
+                        ratio = (mx * fs1 + my * fs2 + mz * fs3) / (mx * sx + my * sy + mz * sz)
+                        if ratio < best_r:
+                            best_r = ratio
+                            jb = i
+                    jn = jb + 1 if jb + 1 < n else 0
+                    step = max(best_r, 0.0)
+                    px, py, pz = fs1 - step * sx, fs2 - step * sy, fs3 - step * sz
+                    ax, ay, az = D[q, jb, 0], D[q, jb, 1], D[q, jb, 2]
+                    cx, cy, cz = D[q, jn, 0], D[q, jn, 1], D[q, jn, 2]
+                    mx = ay * cz - az * cy
+                    my = az * cx - ax * cz
+                    mz = ax * cy - ay * cx
+                    mm = mx * mx + my * my + mz * mz
+                    qx, qy, qz = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
+                    a = (qx * mx + qy * my + qz * mz) / mm
+                    qx, qy, qz = ay * pz - az * py, az * px - ax * pz, ax * py - ay * px
+                    b = (qx * mx + qy * my + qz * mz) / mm
+                    for i in range(n):
+                        alpha[q, i] = step
+                    alpha[q, jb] = max(alpha[q, jb] + a, 0.0)
+                    alpha[q, jn] = max(alpha[q, jn] + b, 0.0)
+                elif best_face:
+                    alpha[q, best] = best_a
+                    alpha[q, best + 1 if best + 1 < n else 0] = best_b
+                else:
+                    alpha[q, best] = best_t
+                # Force, wrench and loss from alpha.
+                fx = fy = fz = 0.0
+                for i in range(n):
+                    fx += alpha[q, i] * D[q, i, 0]
+                    fy += alpha[q, i] * D[q, i, 1]
+                    fz += alpha[q, i] * D[q, i, 2]
+                force[q, 0], force[q, 1], force[q, 2] = fx, fy, fz
+                wrench[q, 0], wrench[q, 1], wrench[q, 2] = fx, fy, fz
+                wrench[q, 3] = ry * fz - rz * fy
+                wrench[q, 4] = rz * fx - rx * fz
+                wrench[q, 5] = rx * fy - ry * fx
+                for i in range(6):
+                    res[i] = wrench[q, i] - gq[i]
+                total = 0.0
+                for i in range(6):
+                    s = 0.0
+                    for j in range(6):
+                        s += Wq[i, j] * res[j]
+                    total += s * s
+                loss[q] = 0.5 * total
+
+    # Compile (or load from cache) now, on a tiny problem, so that a numba that
+    # cannot build the kernel sends "auto" to numpy instead of failing later.
+    try:
+        D = friction_cone_generators(np.array([[0.0, 0.0, 1.0]]), 0.5, 4)
+        out = (np.empty((1, 4)), np.empty((1, 3)), np.empty((1, 6)), np.empty(1))
+        kernel(np.zeros((1, 3)), D, np.ones((1, 6)), np.eye(6)[None], 0, 1, *out)
+    except Exception as exc:  # numba's own errors: fall back to the numpy kernel
+        warnings.warn(f"cone_qp: numba kernel unavailable ({exc!r}); using numpy", RuntimeWarning, stacklevel=3)
+        _NUMBA_KERNEL = False
+        return None
+    _NUMBA_KERNEL = kernel
+    return kernel
+
+
 def solve_contact_wrench(
     points_E: np.ndarray,
     generators: np.ndarray,
@@ -489,7 +698,8 @@ def solve_contact_wrench(
     whitening: np.ndarray | None = None,
     *,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
-    workers: int | None = 1,
+    workers: int | None = None,
+    backend: str = "auto",
 ) -> ContactSolution:
     """Solve N contact-wrench QPs ``min_a 1/2 ||W (B a - Gamma)||^2, a >= 0`` exactly.
 
@@ -507,10 +717,18 @@ def solve_contact_wrench(
         whitening: ``W = Sigma_m^(-1/2)``: ``None`` (identity), ``(6, 6)``
             shared, or ``(N, 6, 6)``. ``W A(r)`` must have full column rank
             (true for any nonsingular ``W``).
-        chunk_size: problems per chunk (cache blocking; results do not depend
-            on it).
-        workers: threads over chunks (numpy releases the GIL); ``None`` = one
-            per CPU. Results do not depend on it.
+        chunk_size: problems per chunk of the numpy kernel (cache blocking)
+            and the least number of problems per thread. Results do not
+            depend on it.
+        workers: threads. ``None``: one per CPU for numba, 1 for numpy (whose
+            ufunc-bound kernel gains nothing from threads on a 2-core
+            machine). Results do not depend on it.
+        backend: ``"numpy"`` (the reference kernel), ``"numba"`` (the same
+            algorithm compiled: serial, GIL-free, run on ``workers`` Python
+            threads, so fork- and thread-safe; it compiles once per machine,
+            ~5 s, then loads from numba's cache in ~0.5 s), or ``"auto"``
+            (numba when it imports and compiles, else numpy). The backends
+            agree to rounding (~1e-14 relative).
 
     Returns:
         :class:`ContactSolution`. ``alpha >= 0`` always; ``force = D alpha`` and
@@ -549,6 +767,16 @@ def solve_contact_wrench(
     if N == 0:
         return ContactSolution(alpha, force, wrench, loss)
 
+    if backend not in ("numpy", "numba", "auto"):
+        raise ValueError(f"backend: expected 'numpy', 'numba' or 'auto', got {backend!r}")
+    kernel = _numba_kernel() if backend in ("numba", "auto") else None
+    if backend == "numba" and kernel is None:
+        raise ValueError("backend: 'numba' requested but numba is not installed")
+    if kernel is not None:
+        return _solve_numba(kernel, pts, gens, gamma, W, chunk_size, workers, alpha, force, wrench, loss)
+    if workers is None:
+        workers = 1
+
     if W is None or W.ndim == 2:
         P = None if W is None else W.T @ W
         coef = _metric_coefficients(np.eye(6) if P is None else P)
@@ -556,8 +784,7 @@ def solve_contact_wrench(
         P = coef = None
 
     starts = list(range(0, N, chunk_size))
-    n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
-    n_workers = min(n_workers, len(starts))
+    n_workers = min(max(1, int(workers)), len(starts))
 
     def run(group: list[int]) -> None:
         ws = _Workspace(min(chunk_size, N), n)
@@ -577,4 +804,32 @@ def solve_contact_wrench(
         with ThreadPoolExecutor(max_workers=n_workers) as pool:
             for fut in [pool.submit(run, starts[i::n_workers]) for i in range(n_workers)]:
                 fut.result()
+    return ContactSolution(alpha, force, wrench, loss)
+
+
+def _solve_numba(kernel, pts, gens, gamma, W, chunk_size, workers, alpha, force, wrench, loss):
+    N = pts.shape[0]
+    args = (
+        np.ascontiguousarray(pts),
+        np.ascontiguousarray(gens),
+        np.ascontiguousarray(gamma.reshape(-1, 6)),
+        np.ascontiguousarray(np.eye(6)[None] if W is None else W.reshape(-1, 6, 6)),
+    )
+    outs = (alpha, force, wrench, loss)
+    n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n_workers = max(1, min(n_workers, N // chunk_size))
+    if n_workers == 1:
+        kernel(*args, 0, N, *outs)
+    else:
+        bounds = np.linspace(0, N, n_workers + 1).astype(int)
+        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+            futures = [pool.submit(kernel, *args, int(lo), int(hi), *outs) for lo, hi in zip(bounds[:-1], bounds[1:])]
+            for fut in futures:
+                fut.result()
+    bad = np.isnan(loss)
+    if bad.any():
+        raise ValueError(
+            "whitening: W A(r) must have full column rank (W nonsingular), "
+            f"got a singular metric for {int(np.sum(bad))} problem(s)"
+        )
     return ContactSolution(alpha, force, wrench, loss)
