@@ -8,7 +8,7 @@ Every problem is a one-line :class:`~multiscope.errors.MeshError` naming the
 file: missing, unsupported format, empty, unreadable or truncated, no
 triangles, units surely wrong (larger than 1.5 m or smaller than 5 mm after
 scaling), not watertight (after an attempted repair: merge vertices, fix
-winding and normals, fill holes; a repaired mesh is used with one warning and
+winding and normals, fill small holes; a repaired mesh is used with one warning and
 ``info["repaired"]``), or degenerate (zero volume).
 """
 
@@ -60,6 +60,43 @@ def _check_binary_stl(path: Path, data: bytes) -> None:
         raise MeshError(
             f"{path}: truncated binary STL: its header says {n} triangles ({expected} bytes), the file has {len(data)} bytes"
         )
+
+
+def fill_small_holes(mesh: trimesh.Trimesh, max_loop: int = 16) -> int:
+    """Close each boundary loop of up to ``max_loop`` edges with a triangle fan, in place.
+
+    (trimesh's ``fill_holes`` needs networkx; this needs nothing.) The fan takes
+    the loop's reversed boundary edges, so its winding matches the neighbours'.
+    Returns the number of triangles added; leaves the mesh untouched if any loop is
+    too long or the boundary is not a set of simple loops.
+    """
+    directed = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    boundary = directed[counts[inverse.reshape(-1)] == 1]
+    if len(boundary) == 0:
+        return 0
+    nxt: dict[int, int] = {}
+    for a, b in boundary[:, ::-1]:  # the missing triangles run the other way
+        if int(a) in nxt:
+            return 0  # a vertex on two holes: not simple loops
+        nxt[int(a)] = int(b)
+    new_faces, seen = [], set()
+    for start in list(nxt):
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = nxt.get(v, -1)
+            if v < 0:
+                return 0
+        if v != start or len(loop) > max_loop or len(loop) < 3:
+            return 0
+        new_faces += [[loop[0], loop[i], loop[i + 1]] for i in range(1, len(loop) - 1)]
+    mesh.faces = np.concatenate([mesh.faces, np.array(new_faces, dtype=mesh.faces.dtype)])
+    return len(new_faces)
 
 
 def _units_hint(extent: float) -> str:
@@ -134,8 +171,7 @@ def load_mesh_file(
     if len(mesh.faces) == 0:
         raise MeshError(f"{path}: degenerate mesh: every triangle has zero area")
     if not mesh.is_watertight:
-        trimesh.repair.fix_winding(mesh)
-        trimesh.repair.fill_holes(mesh)
+        fill_small_holes(mesh)
         if not mesh.is_watertight:
             n_open = int(np.sum(np.bincount(mesh.edges_unique_inverse, minlength=len(mesh.edges_unique)) == 1))
             raise MeshError(
@@ -145,9 +181,11 @@ def load_mesh_file(
     if not mesh.is_winding_consistent:
         trimesh.repair.fix_winding(mesh)
         repairs.append("fixed winding")
-    if abs(mesh.volume) < MIN_VOLUME:
-        raise MeshError(f"{path}: degenerate mesh: volume {abs(mesh.volume):.3g} m^3 (flat or collapsed)")
-    if mesh.volume < 0:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        volume = float(mesh.volume)
+    if not abs(volume) >= MIN_VOLUME:
+        raise MeshError(f"{path}: degenerate mesh: volume {abs(volume):.3g} m^3 (flat or collapsed)")
+    if volume < 0:
         mesh.invert()
         repairs.append("inverted inside-out normals")
     if repairs:

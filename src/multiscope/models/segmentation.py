@@ -175,7 +175,7 @@ def sample_random_seeds(model, fraction_or_n: float | int, rng: np.random.Genera
         ``(n,)`` int64 indices into ``model.surface_points``.
     """
     m = len(model.surface_points)
-    if isinstance(fraction_or_n, (float, np.floating)) and not float(fraction_or_n).is_integer():
+    if isinstance(fraction_or_n, (float, np.floating)):
         if not 0.0 < fraction_or_n <= 1.0:
             raise ConfigError(f"random seeds: fraction {fraction_or_n} must be in (0, 1]")
         n = max(1, int(round(fraction_or_n * m)))

@@ -1,0 +1,107 @@
+"""GridSDF against trimesh's exact signed distance, on every built-in tool."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from multiscope.models import BUILTIN_TOOLS, load_model
+from multiscope.models.sdf import ExactSDF, GridSDF, exact_signed_distance, query_grid
+
+
+@pytest.fixture(autouse=True)
+def _cache_dir(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("MULTISCOPE_CACHE", str(tmp_path_factory.getbasetemp() / "model-cache"))
+
+
+@pytest.mark.parametrize("name", BUILTIN_TOOLS)
+def test_grid_matches_exact_near_surface(name):
+    model = load_model(name)
+    rng = np.random.default_rng(7)
+    idx = rng.choice(len(model.surface_points), 1200, replace=False)
+    # points within 5 mm of the surface along the normal, and uniform in the padded box
+    near = model.surface_points[idx] + model.surface_normals[idx] * rng.uniform(-5e-3, 5e-3, (len(idx), 1))
+    lo, hi = model.mesh.bounds
+    box = rng.uniform(lo - 5e-3, hi + 5e-3, (800, 3))
+    points = np.concatenate([near, box])
+    grid_d, _ = model.sdf(points)
+    exact_d, _ = ExactSDF(model.mesh)(points)
+    err = np.abs(grid_d - exact_d)
+    resolution = model.sdf.resolution
+    assert err.max() < 0.5 * resolution, f"max error {err.max() * 1e3:.3f} mm"
+    assert np.percentile(err, 95) < 0.2e-3
+    clear = np.abs(exact_d) > 0.5 * resolution
+    assert np.all(np.sign(grid_d[clear]) == np.sign(exact_d[clear]))
+
+
+@pytest.mark.parametrize("name", BUILTIN_TOOLS)
+def test_gradient_is_the_outward_normal_on_faces(name):
+    model = load_model(name)
+    points, normals = model.surface_points, model.surface_normals
+    # samples at least 2.5 mm from any edge: every sample within 2.5 mm faces the same way
+    tree = cKDTree(points)
+    pairs = tree.query_pairs(2.5e-3, output_type="ndarray")
+    differs = np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]) < 0.999
+    on_edge = np.zeros(len(points), bool)
+    on_edge[pairs[differs].ravel()] = True
+    interior = ~on_edge
+    assert interior.sum() > 0.3 * len(points)
+    distance, gradient = model.sdf(points[interior])
+    dots = np.einsum("ij,ij->i", gradient, normals[interior])
+    assert np.abs(distance).max() < 0.3e-3
+    assert dots.min() > np.cos(np.deg2rad(10.0)), f"worst angle {np.degrees(np.arccos(dots.min())):.1f} deg"
+    assert np.allclose(np.linalg.norm(gradient, axis=1), 1.0, atol=1e-9)
+
+
+def test_points_outside_the_grid_get_a_true_lower_bound():
+    model = load_model("wrench")
+    sdf = model.sdf
+    rng = np.random.default_rng(3)
+    directions = rng.normal(size=(300, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    far = directions * rng.uniform(0.2, 2.0, (300, 1))
+    # just past each face of the grid box, where a wrapping lookup would read the far side
+    centre = 0.5 * (sdf.box_min + sdf.box_max)
+    edge = np.repeat(centre[None], 6, axis=0)
+    for axis in range(3):
+        edge[2 * axis, axis] = sdf.box_max[axis] + 1e-4
+        edge[2 * axis + 1, axis] = sdf.box_min[axis] - 1e-4
+    points = np.concatenate([far, edge])
+    distance, gradient = sdf(points)
+    exact, _ = ExactSDF(model.mesh)(points)
+    to_box = np.linalg.norm(points - np.clip(points, sdf.box_min, sdf.box_max), axis=1)
+    assert np.all(distance > 0)
+    assert np.all(distance <= exact + 1e-6), "must not overestimate the distance"
+    assert np.all(distance >= np.maximum(to_box, 0.0))
+    assert np.all(distance >= exact / np.sqrt(2.0) - 1e-6)  # sqrt(a^2 + b^2) >= (a + b) / sqrt(2)
+    assert np.all(distance[-6:] >= 0.0095)  # the padding is 1 cm: nothing wraps to the object
+    # the gradient points away from the object
+    assert np.all(np.einsum("ij,ij->i", gradient[:300], far) > 0)
+
+
+def test_numba_kernel_matches_scipy_reference():
+    model = load_model("gear")
+    sdf = model.sdf
+    rng = np.random.default_rng(0)
+    points = rng.uniform(sdf.box_min - 0.02, sdf.box_max + 0.02, (20000, 3))
+    d1, g1 = query_grid(sdf.table, sdf.origin, sdf.resolution, points, use_numba=True)
+    d2, g2 = query_grid(sdf.table, sdf.origin, sdf.resolution, points, use_numba=False)
+    assert np.allclose(d1, d2, atol=1e-8)
+    assert np.allclose(g1, g2, atol=1e-6)
+
+
+def test_grid_on_a_box_is_exact_at_nodes_and_trilinear_between():
+    import trimesh
+
+    mesh = trimesh.creation.box((0.04, 0.01, 0.06))
+    grid = GridSDF.from_mesh(mesh, resolution=1e-3, padding=1e-2)
+    assert grid.shape == (61, 31, 81)
+    nodes = grid.origin + 1e-3 * np.array([[0, 0, 0], [30, 15, 40], [12, 3, 70], [60, 30, 80]])
+    exact, _ = exact_signed_distance(mesh, nodes)
+    got, _ = grid(nodes)
+    assert np.allclose(got, exact, atol=1e-7)
+    # centre of the box: 5 mm inside; 10 mm past the +x face: 10 mm outside
+    d, g = grid(np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]]))
+    assert np.allclose(d, [-0.005, 0.01], atol=1e-6)
+    assert np.allclose(g[1], [1.0, 0.0, 0.0], atol=1e-6)
