@@ -1,5 +1,147 @@
-"""Subcommands (to be filled in)."""
+"""``multiscope simulate`` (write a simulated episode and its truth) and ``multiscope inspect`` (check one).
+
+Examples::
+
+    multiscope simulate --tool wrench --random-offset --seed 3 --out runs/wrench3 --picture runs/wrench3/scene.png
+    multiscope simulate --tool gear --offset 0.01,-0.005,0.1 --actions 8 --noise 0.05 --seed 1 --out runs/gear
+    multiscope inspect runs/wrench3/episode.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from multiscope.errors import ConfigError
+
+ARMS = ("tool", "probe")
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,z,theta (m, m, rad), got {text!r}") from None
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers x,z,theta (m, m, rad), got {text!r}")
+    return values
+
+
+def _actions(text: str):
+    if text == "named":
+        return "named"
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'named' or a number of random actions, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 action, got {n}")
+    return n
+
+
+def cmd_simulate(args) -> int:
+    from multiscope.episode import save_episode, save_truth
+    from multiscope.models import load_model
+
+    try:
+        from multiscope.sim.simulate import simulate_episode
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ConfigError(f"the simulator needs PyBullet: pip install 'multiscope[sim]' ({exc})") from None
+
+    if args.offset is not None and args.random_offset:
+        raise ConfigError("--offset and --random-offset: give one or the other")
+    if not 0.0 <= args.noise < 1.0:
+        raise ConfigError(f"--noise: expected a fraction in [0, 1) such as 0.05, got {args.noise}")
+    tool = load_model(args.tool)
+    probe = load_model(args.probe)
+    episode, truth = simulate_episode(
+        tool, probe,
+        tool_offset=args.offset, probe_offset=args.probe_offset, random_offset=args.random_offset,
+        actions=args.actions, noise=args.noise, seed=args.seed,
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_episode(episode, out / "episode.json")
+    save_truth(truth, out / "truth.json")
+
+    print(f"simulated {episode.n_actions} pokes of {tool.name} with {probe.name} (seed {args.seed}, noise {args.noise:g})")
+    for arm in ARMS:
+        x, z, theta = truth.poses[arm]
+        print(f"  true {arm:5s} offset: x {x * 100:+6.2f} cm  z {z * 100:+6.2f} cm  theta {np.rad2deg(theta):+6.2f} deg")
+    print("  #  action                 contact_W (cm)              |F_tool| N  |F_probe| N")
+    for i in range(episode.n_actions):
+        name = truth.actions[i].get("name", "") if truth.actions else ""
+        c = truth.contact_points_W[i] * 100
+        f_t = np.linalg.norm(episode.wrenches["tool"][i][:3])
+        f_p = np.linalg.norm(episode.wrenches["probe"][i][:3])
+        print(f"  {i + 1:<2d} {name:22s} ({c[0]:+6.2f}, {c[1]:+6.2f}, {c[2]:+6.2f})   {f_t:9.3f}  {f_p:10.3f}")
+    print(f"wrote {out / 'episode.json'} and {out / 'truth.json'}")
+    if args.picture:
+        from multiscope.sim.render import render_scene
+
+        path = render_scene(tool, probe, episode, truth, args.picture, action=args.picture_action - 1)
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from multiscope.episode import load_episode, load_truth
+
+    episode = load_episode(args.episode)
+    print(f"{args.episode}: valid episode, {episode.n_actions} actions, source {episode.source}")
+    for arm in ARMS:
+        ref = episode.objects[arm]
+        noise = " with sensor covariance" if arm in episode.sensor_covariance else ""
+        print(f"  {arm}: {ref.name}" + (f" ({ref.mesh}, scale {ref.scale:g})" if ref.mesh else "") + noise)
+    for i in range(episode.n_actions):
+        parts = []
+        for arm in ARMS:
+            g = episode.wrenches[arm][i]
+            parts.append(f"{arm} |F| {np.linalg.norm(g[:3]):.3f} N |T| {np.linalg.norm(g[3:]):.4f} N·m")
+        print(f"  action {i + 1}: " + ", ".join(parts))
+    if args.truth:
+        truth = load_truth(args.truth)
+        if truth.n_actions != episode.n_actions:
+            raise ConfigError(
+                f"{args.truth}: {truth.n_actions} actions but {args.episode} has {episode.n_actions}"
+            )
+        print(f"{args.truth}: valid truth")
+    return 0
 
 
 def register(subparsers) -> None:
-    pass
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulate a poking episode in PyBullet; write episode.json and truth.json",
+        description=(
+            "Two Pandas on a table, one holding the tool, one the probe, each at its true in-hand pose; "
+            "the probe pokes the tool with 3 N per action. Writes DIR/episode.json (observations only: joint "
+            "positions, gripper widths, wrist wrenches) and DIR/truth.json (true poses, contacts, forces)."
+        ),
+    )
+    p.add_argument("--tool", default="wrench", help="built-in tool (wrench, hex_key, pawl, gear) or a mesh file")
+    p.add_argument("--probe", default="probe", help="built-in probe or a mesh file (default: probe)")
+    p.add_argument("--offset", type=_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad); default 0")
+    p.add_argument("--probe-offset", type=_triple, help="the probe's true in-hand offset x,z,theta (m, m, rad)")
+    p.add_argument("--random-offset", action="store_true",
+                   help="draw the offsets not given from the whole prior (valid grasps only)")
+    p.add_argument("--actions", type=_actions, default="named",
+                   help="'named' (the tool's 5 named pokes, default) or N seeded random reachable pokes")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="wrench noise: sigma = this fraction of |F| and of |T| per action (e.g. 0.05)")
+    p.add_argument("--seed", type=int, required=True, help="seed for offsets, random actions and noise")
+    p.add_argument("--out", type=Path, required=True, help="folder to write episode.json and truth.json into")
+    p.add_argument("--picture", type=Path, help="also render the scene at a contact to this PNG")
+    p.add_argument("--picture-action", type=int, default=1, help="which action the picture shows (1-based)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = subparsers.add_parser(
+        "inspect",
+        help="validate an episode (and truth) file and summarise it",
+        description="Load and validate an episode file (shapes, units, finiteness); exit 2 with the bad field if not.",
+    )
+    p.add_argument("episode", type=Path, help="episode.json")
+    p.add_argument("--truth", type=Path, help="its truth.json, to validate too")
+    p.set_defaults(func=cmd_inspect)

@@ -135,7 +135,8 @@ def solve_ik_pointing(
         q_start: ``(7,)`` rad, initial guess.
         pos_tol, rot_tol: metres / radians, checked on the result.
     Raises:
-        UnreachableError: the best configuration found misses either tolerance.
+        UnreachableError: the best configuration found misses either tolerance; its
+        ``miss`` attribute holds that best ``(position m, angle rad)``.
     """
     point_W = np.asarray(point_W, dtype=float)
     axis_W = np.asarray(axis_W, dtype=float) / np.linalg.norm(axis_W)
@@ -175,11 +176,13 @@ def solve_ik_pointing(
     dp, dr, q_best = best
     if dp <= pos_tol and dr <= rot_tol:
         return q_best
-    raise UnreachableError(
+    error = UnreachableError(
         f"arm {arm.name!r}: IK missed the target by {dp * 1000:.1f} mm / {np.rad2deg(dr):.1f} deg "
         f"(tolerance {pos_tol * 1000:.1f} mm / {np.rad2deg(rot_tol):.1f} deg) for point "
         f"{np.round(point_W, 3).tolist()} m, axis {np.round(axis_W, 2).tolist()}"
     )
+    error.miss = (dp, dr)  # best (m, rad) reached, for callers that summarise several attempts
+    raise error
 
 
 def _perpendicular(v: np.ndarray) -> np.ndarray:

@@ -304,12 +304,18 @@ def reach_action(
         return -float(np.dot(probe_arm.fk(q)[:3, :3] @ axis_E, push_W))
 
     seeds.sort(key=axis_gap)
-    reasons = []
+    # Rejections by kind: kind -> list of (size, text); the message reports the mildest of each.
+    reasons: dict[str, list[tuple[float, str]]] = {}
+
+    def reject(kind: str, size: float, text: str) -> None:
+        reasons.setdefault(kind, []).append((size, text))
+
     for q0 in seeds:
         try:
             q = solve_ik_pointing(probe_arm, contact_W, push_W, tip_E, axis_E, q0, pos_tol=0.5 * POS_TOL, rot_tol=0.5 * ROT_TOL)
         except UnreachableError as exc:
-            reasons.append(str(exc))
+            miss = getattr(exc, "miss", (np.inf, np.inf))
+            reject("ik", miss[0] + 0.01 * miss[1], f"IK missed by {miss[0] * 1000:.1f} mm / {np.rad2deg(miss[1]):.1f} deg at best")
             continue
         world.set_arm("probe", q)
         # Check the reached pose in the simulator itself (PyBullet's link states).
@@ -319,16 +325,18 @@ def reach_action(
         dp = float(np.linalg.norm(tip_W - contact_W))
         dr = float(np.arccos(np.clip(np.dot(axis_W, push_W), -1.0, 1.0)))
         if dp > POS_TOL or dr > ROT_TOL:
-            reasons.append(f"PyBullet's pose misses by {dp * 1000:.2f} mm / {np.rad2deg(dr):.2f} deg")
+            reject("pybullet", dp, f"PyBullet's pose missed by {dp * 1000:.2f} mm / {np.rad2deg(dr):.2f} deg")
             continue
         penetration = penetration_depth(world, contact_W) if check_penetration else 0.0
         if penetration > MAX_PENETRATION:
-            reasons.append(f"the probe would pass {penetration * 1000:.1f} mm into the tool away from the contact")
+            reject("penetration", penetration,
+                   f"the objects would interpenetrate by {penetration * 1000:.1f} mm away from the contact "
+                   "(the probe passes into the tool away from the contact, or the tool into the probe)")
             continue
         if check_clearance:
             clearance, what = _arm_clearance(world)
             if clearance < MIN_CLEARANCE:
-                reasons.append(f"the probe arm would hit {what} ({-clearance * 1000:.1f} mm)")
+                reject("collision", -clearance, f"the probe side would hit {what} ({-clearance * 1000:.1f} mm deep)")
                 continue
         return ReachedAction(
             spec=spec,
@@ -340,10 +348,16 @@ def reach_action(
             penetration=penetration,
         )
     world.set_arm("probe", probe_arm.home)
-    summary = "; ".join(dict.fromkeys(r.split(" for point")[0] for r in reasons))
+    parts = []
+    for kind, items in reasons.items():
+        size, text = min(items)
+        parts.append(f"{len(items)} start(s): {text}")
+    reach = float(np.linalg.norm(contact_W - probe_arm.W_T_base[:3, 3]))
     raise UnreachableError(
         f"action {spec.name!r} (point {np.round(spec.point_O, 4).tolist()} m, normal "
-        f"{np.round(spec.normal_O, 2).tolist()} in the tool's O) is unreachable from {len(seeds)} IK starts: {summary}"
+        f"{np.round(spec.normal_O, 2).tolist()} in the tool's O; contact {reach:.2f} m from the probe arm's base) "
+        f"is unreachable within {POS_TOL * 1000:.0f} mm / {np.rad2deg(ROT_TOL):.0f} deg from {len(seeds)} IK starts: "
+        + "; ".join(parts)
     )
 
 
