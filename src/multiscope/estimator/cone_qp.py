@@ -237,6 +237,7 @@ class _Workspace:
         "nb": ("n",),
         "sf": ("n",),  # face scores, larger is better
         "sr": ("n",),  # ray scores
+        "side": ("n",),  # det(d_i, d_i+1, f*)
         "alpha": ("n",),
     }
 
@@ -396,26 +397,27 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     flat = best * k + cols  # index into an (n, k) array
     on_face = sf.reshape(-1)[flat] >= sr.reshape(-1)[flat]
 
-    # Interior: f* in K iff det(d_i, d_i+1, f*) has the cone's orientation for all i.
-    ux, uy, uz = ws.view("e", k)[:, :n]  # e is no longer needed
+    # Interior: f* in K iff det(d_i, d_i+1, f*) = m_i . f*, m_i = d_i x d_i+1,
+    # has the cone's orientation for every face i.
+    mx, my, mz = ws.view("e", k)[:, :n]  # e is no longer needed
     dxi, dyi, dzi = dx[:n], dy[:n], dz[:n]
-    mul(dzi, fs2, out=ux)  # u = f* x d_i
-    mul(dyi, fs3, out=t)
-    sub(ux, t, out=ux)
-    mul(dxi, fs3, out=uy)
-    mul(dzi, fs1, out=t)
-    sub(uy, t, out=uy)
-    mul(dyi, fs1, out=uz)
-    mul(dxi, fs2, out=t)
-    sub(uz, t, out=uz)
-    side = ux  # det(d_i, d_i+1, f*) = d_i+1 . (f* x d_i)
-    mul(ux, dx[1:], out=side)
-    mul(uy, dy[1:], out=t)
+    dxj, dyj, dzj = dx[1:], dy[1:], dz[1:]
+    mul(dyi, dzj, out=mx)
+    mul(dzi, dyj, out=t)
+    sub(mx, t, out=mx)
+    mul(dzi, dxj, out=my)
+    mul(dxi, dzj, out=t)
+    sub(my, t, out=my)
+    mul(dxi, dyj, out=mz)
+    mul(dyi, dxj, out=t)
+    sub(mz, t, out=mz)
+    side = ws.view("side", k)
+    mul(mx, fs1, out=side)
+    mul(my, fs2, out=t)
     add(side, t, out=side)
-    mul(uz, dz[1:], out=t)
+    mul(mz, fs3, out=t)
     add(side, t, out=side)
-    mx, my, mz = _cross_cols(dx[0], dy[0], dz[0], dx[1], dy[1], dz[1])
-    orient = mx * dx[2] + my * dy[2] + mz * dz[2]
+    orient = mx[0] * dx[2] + my[0] * dy[2] + mz[0] * dz[2]
     lo_side = np.min(side, axis=0)
     hi_side = np.max(side, axis=0)
     inside = np.where(orient > 0.0, lo_side >= 0.0, hi_side <= 0.0)
@@ -438,29 +440,40 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
     # f* = t s + a d_j + b d_j+1, so alpha = t (1, .., 1) + a e_j + b e_j+1.
     ir = np.flatnonzero(inside)
     if ir.size:
-        dxs, dys, dzs = dx[:n, ir], dy[:n, ir], dz[:n, ir]
-        dxn, dyn, dzn = dx[1:, ir], dy[1:, ir], dz[1:, ir]
-        sx, sy, sz = dxs.sum(0), dys.sum(0), dzs.sum(0)
-        fx, fy, fz = fs1[ir], fs2[ir], fs3[ir]
-        mxi, myi, mzi = _cross_cols(dxs, dys, dzs, dxn, dyn, dzn)  # d_i x d_i+1
+        # Mostly interior: work on the whole chunk and keep the interior
+        # columns; else gather the interior columns once.
+        full = 2 * ir.size > k
+        pick = (lambda x: x) if full else (lambda x: x[..., ir])
+        dd = pick(d)  # (n + 1, 3, kk), C-contiguous
+        fx, fy, fz = pick(fs1), pick(fs2), pick(fs3)
+        mxi, myi, mzi = pick(mx), pick(my), pick(mz)
+        kk = dd.shape[2]
+        loc = np.arange(kk)
+        sx, sy, sz = dd[:n, 0].sum(0), dd[:n, 1].sum(0), dd[:n, 2].sum(0)
         ms = mxi * sx + myi * sy + mzi * sz
-        mf = mxi * fx + myi * fy + mzi * fz
-        ratio = mf / ms  # orientation-free
+        ratio = pick(side) / ms  # orientation-free
         j = np.argmin(ratio, axis=0)
-        loc = np.arange(ir.size)
-        step = np.maximum(ratio[j, loc], 0.0)
-        px, py, pz = fx - step * sx, fy - step * sy, fz - step * sz
         jn = nxt[j]
-        mjx, mjy, mjz = mxi[j, loc], myi[j, loc], mzi[j, loc]
+        at_j, at_jn = j * kk + loc, jn * kk + loc  # flat indices into (n, kk)
+        step = np.maximum(ratio.reshape(-1)[at_j], 0.0)
+        px, py, pz = fx - step * sx, fy - step * sy, fz - step * sz
+        flat_d = dd.reshape(-1)
+        dj = [flat_d[(3 * j + c) * kk + loc] for c in range(3)]
+        djn = [flat_d[(3 * jn + c) * kk + loc] for c in range(3)]
+        mjx, mjy, mjz = (np.ascontiguousarray(m).reshape(-1)[at_j] for m in (mxi, myi, mzi))
         mm = mjx * mjx + mjy * mjy + mjz * mjz
-        qx, qy, qz = _cross_cols(px, py, pz, dxs[jn, loc], dys[jn, loc], dzs[jn, loc])
+        qx, qy, qz = _cross_cols(px, py, pz, *djn)
         a = (qx * mjx + qy * mjy + qz * mjz) / mm
-        qx, qy, qz = _cross_cols(dxs[j, loc], dys[j, loc], dzs[j, loc], px, py, pz)
+        qx, qy, qz = _cross_cols(*dj, px, py, pz)
         b = (qx * mjx + qy * mjy + qz * mjz) / mm
         sub_alpha = np.repeat(step[None, :], n, axis=0)
-        sub_alpha[j, loc] += a
-        sub_alpha[jn, loc] += b
-        alpha[:, ir] = np.maximum(sub_alpha, 0.0)
+        sub_alpha.reshape(-1)[at_j] += a
+        sub_alpha.reshape(-1)[at_jn] += b
+        np.maximum(sub_alpha, 0.0, out=sub_alpha)
+        if full:
+            np.copyto(alpha, sub_alpha, where=inside)
+        else:
+            alpha[:, ir] = sub_alpha
 
     # Force, predicted wrench and exact loss, all from the returned alpha.
     pred = np.empty((6, k))
@@ -605,11 +618,12 @@ def _numba_kernel():
                 hi = -np.inf
                 for i in range(n):
                     j = i + 1 if i + 1 < n else 0
-                    dx, dy, dz = D[q, i, 0], D[q, i, 1], D[q, i, 2]
-                    ux = dz * fs2 - dy * fs3
-                    uy = dx * fs3 - dz * fs1
-                    uz = dy * fs1 - dx * fs2
-                    side = ux * D[q, j, 0] + uy * D[q, j, 1] + uz * D[q, j, 2]
+                    ax, ay, az = D[q, i, 0], D[q, i, 1], D[q, i, 2]
+                    cx, cy, cz = D[q, j, 0], D[q, j, 1], D[q, j, 2]
+                    mx = ay * cz - az * cy
+                    my = az * cx - ax * cz
+                    mz = ax * cy - ay * cx
+                    side = mx * fs1 + my * fs2 + mz * fs3
                     lo = min(lo, side)
                     hi = max(hi, side)
                 inside = lo >= 0.0 if orient > 0.0 else hi <= 0.0
