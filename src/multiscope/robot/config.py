@@ -138,10 +138,11 @@ class ArmConfig:
         J[..., 3:, :] = R @ J_base[..., 3:, :]
         return J
 
-    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def fk_jacobian(self, q: np.ndarray, E_T_point: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(W_T_E (..., 4, 4), J (..., 6, 7))`` together, one FK pass (J as :meth:`jacobian`)."""
         frames, base_T_ee = self.chain.joint_frames(q)
-        J_base = self.chain.jacobian_from_frames(frames, base_T_ee, self.ee_T_E)
+        ee_T_point = self.ee_T_E if E_T_point is None else self.ee_T_E @ E_T_point
+        J_base = self.chain.jacobian_from_frames(frames, base_T_ee, ee_T_point)
         R = self.W_T_base[:3, :3]
         J = np.concatenate([R @ J_base[..., :3, :], R @ J_base[..., 3:, :]], axis=-2)
         return self.W_T_base @ base_T_ee @ self.ee_T_E, J

@@ -149,24 +149,29 @@ def solve_ik_pointing(
     E_T_point[:3, 3] = point_E
     best = (np.inf, np.inf, q.copy())
     eye = np.eye(6)
+    since_best = 0
     for _ in range(max_iters):
-        W_T_E = arm.fk(q)
+        W_T_E, J = arm.fk_jacobian(q, E_T_point)
         p_now = W_T_E[:3, :3] @ point_E + W_T_E[:3, 3]
         a_now = W_T_E[:3, :3] @ axis_E
         dp_vec = point_W - p_now
         cross = np.cross(a_now, axis_W)
         dp = float(np.linalg.norm(dp_vec))
         dr = float(np.arctan2(np.linalg.norm(cross), np.dot(a_now, axis_W)))
-        if dp + 0.05 * dr < best[0] + 0.05 * best[1]:
+        if dp + 0.05 * dr < 0.999 * (best[0] + 0.05 * best[1]):
             best = (dp, dr, q.copy())
+            since_best = 0
+        else:
+            since_best += 1
         if dp < 0.1 * pos_tol and dr < 0.1 * rot_tol:
+            break
+        if since_best >= 15:  # stalled: at a joint limit or out of reach
             break
         sin = np.linalg.norm(cross)
         w = cross / sin * dr if sin > 1e-12 else (np.zeros(3) if dr < 1.0 else _perpendicular(a_now) * dr)
         err = np.concatenate([dp_vec, w])
         scale = min(1.0, 0.1 / max(dp, 1e-12), 0.5 / max(dr, 1e-12))
         err = err * scale
-        J = arm.jacobian(q, E_T_point)
         # Drop the rotation about the (current) axis: that roll is free.
         P = np.eye(3) - np.outer(a_now, a_now)
         J[3:] = P @ J[3:]

@@ -43,6 +43,16 @@ def xyz_rpy_to_matrix(xyz, rpy) -> np.ndarray:
     return T
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` over the last axis, without its overhead on small arrays."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def _axis_angle_matrices(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rodrigues: unit ``axis`` (3,), angles ``(...)`` -> rotations ``(..., 3, 3)``."""
     K = skew(axis)
@@ -200,15 +210,14 @@ class SerialChain:
         T = np.eye(4)
         frames = np.empty((self.n_dof, 4, 4))
         k = 0
+        eye3 = np.eye(3)
         for joint, K, KK in self._steps:
             T = T @ joint.origin
             if K is not None:
-                motion = np.eye(4)
                 if joint.type == "prismatic":
-                    motion[:3, 3] = q[k] * joint.axis
+                    T[:3, 3] += T[:3, :3] @ (q[k] * joint.axis)
                 else:
-                    motion[:3, :3] += np.sin(q[k]) * K + (1.0 - np.cos(q[k])) * KK
-                T = T @ motion
+                    T[:3, :3] = T[:3, :3] @ (eye3 + np.sin(q[k]) * K + (1.0 - np.cos(q[k])) * KK)
                 frames[k] = T
                 k += 1
         return frames, T
@@ -239,6 +248,6 @@ class SerialChain:
         axes_base = np.einsum("...kij,kj->...ki", frames[..., :3, :3], axes)  # (..., n_dof, 3)
         origins = frames[..., :3, 3]
         prismatic = np.array([j.type == "prismatic" for j in self.joints if j.movable])
-        linear = np.where(prismatic[:, None], axes_base, np.cross(axes_base, p[..., None, :] - origins))
+        linear = np.where(prismatic[:, None], axes_base, _cross(axes_base, p[..., None, :] - origins))
         angular = np.where(prismatic[:, None], 0.0, axes_base)
         return np.concatenate([np.swapaxes(linear, -1, -2), np.swapaxes(angular, -1, -2)], axis=-2)
