@@ -9,10 +9,10 @@ Two constraints shape every built-in, because true in-hand poses are drawn from
 the whole prior (tool: +-2 cm in x and z, +-15 deg; probe: +-1 cm, +-10 deg):
 
 * **Palm clearance.** The Panda palm lies about 45-50 mm behind E's origin. No
-  point of any object reaches below ``z = -25 mm`` in O, and the bottom corners
-  are chamfered so that ``cos(t) z - sin(t) |x| >= -25 mm`` for every tilt
-  ``|t| <= 15 deg``: shifted down 2 cm and tilted 15 deg, nothing comes closer than
-  ``-45 mm`` to the palm.
+  point of any object reaches below ``z = -24 mm`` in O, and the bottom corners
+  are chamfered so that ``cos(t) z - sin(t) |x| >= -24 mm`` for every tilt
+  ``|t| <= 15 deg``: shifted down 2 cm and tilted 15 deg, nothing goes below
+  ``z = -44 mm`` in E, 1 mm clear of the palm.
 * **Pad coverage.** Each object carries a flat grip tab between the pads, like
   the 3D-printed tools of the paper (its real wrench has a pattern that
   interfaces with the Panda fingers), wide enough that the 18 x 20 mm finger
@@ -36,7 +36,9 @@ MM = 1e-3  # metres per millimetre
 
 # Lowest z (m, object frame) any part of an object may reach, and the largest
 # in-hand tilt (rad) the bottom chamfers are designed for (the tool prior's).
-PALM_CLEARANCE_Z = -0.025
+# -24 mm, not the -25 mm limit: shifted 2 cm down and tilted 15 deg, the object
+# then still clears the palm face (45 mm behind E) by 1 mm.
+PALM_CLEARANCE_Z = -0.024
 MAX_TILT = np.deg2rad(15.0)
 PANDA_MAX_OPENING = 0.08  # m
 
@@ -381,7 +383,7 @@ BUILTIN_SPECS: dict[str, ToolSpec] = {
         build=build_probe,
         grasp_width=PROBE["block_thickness"] * MM,
         tip=(0.0, 0.0, PROBE["tip_z"] * MM),
-        segmentation=dict(n_clusters=25, eps=4.0 * MM, min_samples=4),
+        segmentation=dict(n_clusters=25, eps=5.0 * MM, min_samples=4),
         dimensions=dict(tip_z=PROBE["tip_z"] * MM, shaft_diameter=2 * PROBE["shaft_radius"] * MM),
     ),
 }
