@@ -53,13 +53,19 @@ def make_problems(n: int, rng: np.random.Generator):
     return points_E, generators, wrench, whitening
 
 
-def time_best(fn, repeats: int) -> float:
-    best = np.inf
+def time_best(fn, repeats: int) -> tuple[float, float]:
+    """Best wall-clock seconds of ``repeats`` runs, and the least process CPU seconds.
+
+    On a shared machine the wall clock counts other people's work; CPU time
+    (all threads) does not, so problems per CPU-second is the steadier figure.
+    """
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         best = min(best, time.perf_counter() - t0)
-    return best
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu
 
 
 def whitened_systems(points_E, generators, wrench, whitening):
@@ -110,20 +116,22 @@ def main() -> None:
     except ImportError:
         backends = ["numpy"]
         print("numba not installed: timing the numpy kernel only")
-    rates = {}
+    rates, cpu_rates = {}, {}
     for n in sizes:
         problems = make_problems(n, rng)
         for backend in backends:
             solve_contact_wrench(*problems, backend=backend)  # warm up (numba: compile or load)
             for workers in sorted({1, cpus}):
-                dt = time_best(
+                dt, cpu = time_best(
                     lambda: solve_contact_wrench(*problems, workers=workers, backend=backend),
                     5 if n <= 200_000 else 3,
                 )
                 rates[(backend, n, workers)] = n / dt
+                cpu_rates[(backend, n, workers)] = n / cpu
                 print(
                     f"batched {backend:5s}  N = {n:>9,d}  workers = {workers}: "
-                    f"{n / dt:12,.0f} problems/s ({dt * 1e3:8.1f} ms, best of runs)"
+                    f"{n / dt:12,.0f} problems/s ({dt * 1e3:7.1f} ms wall, best run; "
+                    f"{n / cpu:11,.0f} problems per CPU-second)"
                 )
 
     # Peak memory of one batched solve at the largest size.
@@ -143,11 +151,15 @@ def main() -> None:
     # Per-problem references on a sample, and the batched solver's error there.
     points_E, generators, wrench, whitening = make_problems(n_nnls, rng)
     WB, Wg = whitened_systems(points_E, generators, wrench, whitening)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     loss_nnls = nnls_loop(WB, Wg)
-    dt_nnls = time.perf_counter() - t0
+    dt_nnls, cpu_nnls = time.perf_counter() - t0, time.process_time() - c0
     rate_nnls = n_nnls / dt_nnls
-    print(f"scipy nnls loop, {n_nnls:,d} problems: {rate_nnls:12,.0f} problems/s")
+    cpu_rate_nnls = n_nnls / cpu_nnls
+    print(
+        f"scipy nnls loop, {n_nnls:,d} problems: {rate_nnls:12,.0f} problems/s "
+        f"({n_nnls / cpu_nnls:,.0f} per CPU-second)"
+    )
     sol = solve_contact_wrench(points_E, generators, wrench, whitening, backend="numpy")
     sol_fast = solve_contact_wrench(points_E, generators, wrench, whitening)
     alpha_nnls = np.stack([nnls(WB[i], Wg, maxiter=1000)[0] for i in range(min(n_nnls, 5000))])
@@ -163,22 +175,27 @@ def main() -> None:
     try:
         import cvxpy  # noqa: F401
     except ImportError:
-        rate_cvx = None
+        rate_cvx = cpu_rate_cvx = None
         print("cvxpy not installed: skipping its loop (pip install '.[bench]')")
     else:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         loss_cvx = cvxpy_loop(WB[:n_cvxpy], Wg)
         rate_cvx = n_cvxpy / (time.perf_counter() - t0)
+        cpu_rate_cvx = n_cvxpy / (time.process_time() - c0)
         print(
             f"cvxpy loop, {n_cvxpy} problems: {rate_cvx:12,.1f} problems/s "
+            f"({n_cvxpy / (time.process_time() - c0):,.1f} per CPU-second) "
             f"(its max |loss - loss_nnls| = {np.max(np.abs(loss_cvx - loss_nnls[:n_cvxpy])):.1e}, solver tolerances)"
         )
 
     for backend in backends:
         best = max(v for (b, _, _), v in rates.items() if b == backend)
+        best_cpu = max(v for (b, _, _), v in cpu_rates.items() if b == backend)
         print(
             f"speed-up, batched {backend} (best rate {best:,.0f}/s): x{best / rate_nnls:,.0f} vs the nnls loop"
             + (f", x{best / rate_cvx:,.0f} vs the cvxpy loop" if rate_cvx else "")
+            + f"; per CPU-second x{best_cpu / cpu_rate_nnls:,.0f} vs nnls"
+            + (f", x{best_cpu / cpu_rate_cvx:,.0f} vs cvxpy" if cpu_rate_cvx else "")
         )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"process max RSS: {rss:.0f} MiB")

@@ -31,6 +31,13 @@ definite); ``alpha`` is not when the optimum is interior, and is then fixed by a
 documented decomposition (:func:`solve_contact_wrench`). The loss is computed
 from the residual of the returned ``alpha``, never from a difference of
 objective values, because it goes into an exponential.
+
+Two backends run the same algorithm: a numpy kernel (the reference:
+edge-major, cache-blocked chunks of ``DEFAULT_CHUNK_SIZE`` problems, ~1.5-2
+million problems/s on one core of a 2-core EPYC) and, when numba is installed,
+a compiled per-problem kernel (~4-5 million/s per thread, GIL-free, run on
+Python threads). ``benchmarks/qp_throughput.py`` measures both against
+``scipy.optimize.nnls`` and cvxpy one problem at a time.
 """
 
 from __future__ import annotations
@@ -48,7 +55,8 @@ __all__ = [
     "solve_contact_wrench",
 ]
 
-#: Problems per chunk: the kernel's temporaries for one chunk stay in cache.
+#: Problems per chunk of the numpy kernel: small enough for its temporaries to
+#: stay in cache, large enough to amortise numpy's per-call overhead (measured).
 DEFAULT_CHUNK_SIZE = 4096
 
 
