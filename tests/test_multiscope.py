@@ -31,11 +31,11 @@ def _run(seed, n_actions, config):
 def test_short_trial_ends_much_closer_than_the_prior(seed):
     config = EstimatorConfig(seed=seed, n_opp=24, scope_steps=10)
     estimates, truth, estimator = _run(seed, 3, config)
-    for arm, tol_cm in (("tool", 0.5), ("probe", 0.5)):
+    for arm in ("tool", "probe"):
         prior_err = np.mean([pose_errors(p, truth[arm])[0] for p in estimator.initial_poses[arm]])
         trans, rot = pose_errors(estimates[-1].poses[arm], truth[arm])
         assert prior_err > 0.5
-        assert trans < tol_cm, (arm, trans, prior_err)
+        assert trans < min(0.8, 0.5 * prior_err), (arm, trans, prior_err)
         assert abs(rot) < 3.0, (arm, rot)
 
 

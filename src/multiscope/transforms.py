@@ -54,13 +54,14 @@ def transform_points(A_T_B: np.ndarray, points_B: np.ndarray) -> np.ndarray:
     points_B = np.asarray(points_B, dtype=float)
     R = A_T_B[..., :3, :3]
     t = A_T_B[..., None, :3, 3]
-    return np.einsum("...ij,...nj->...ni", R, points_B) + t
+    # matmul broadcasts over the leading axes far faster than einsum does.
+    return np.matmul(points_B, np.swapaxes(R, -1, -2)) + t
 
 
 def rotate_vectors(A_T_B: np.ndarray, vectors_B: np.ndarray) -> np.ndarray:
     """Rotate direction vectors ``(..., N, 3)`` by the rotation part of ``A_T_B``."""
     R = np.asarray(A_T_B, dtype=float)[..., :3, :3]
-    return np.einsum("...ij,...nj->...ni", R, np.asarray(vectors_B, dtype=float))
+    return np.matmul(np.asarray(vectors_B, dtype=float), np.swapaxes(R, -1, -2))
 
 
 def invert(A_T_B: np.ndarray) -> np.ndarray:

@@ -29,11 +29,17 @@ RESULT_VERSION = 1
 def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox) -> ObjectSetup:
     """The estimator's view of one held object, with the finger geometry at ``gripper_width`` (m)."""
     geometry = ObjectGeometry.from_model(model, config.clp_motion_radius)
+    # Only the finger bodies' inner faces and the palm's face can touch an object
+    # between the pads: test those (a 4 mm grid), not the whole finger volume.
+    points = fingers.finger_points_E(gripper_width, spacing=0.004)
+    inner = np.abs(points[:, 1]) <= np.abs(points[:, 1]).min() + 1e-9
+    palm = points[:, 2] >= points[:, 2].min() - 1e-9
+    palm &= (points[:, 2] <= fingers.PALM_Z + 1e-9) & (np.abs(points[:, 1]) <= 0.5 * gripper_width + 0.002)
     return ObjectSetup(
         geometry=geometry,
         prior=prior,
-        finger_points_E=fingers.finger_points_E(gripper_width),
-        pad_points_E=fingers.pad_points_E(),
+        finger_points_E=points[inner | palm],
+        pad_points_E=fingers.pad_points_E(spacing=0.003),
     )
 
 

@@ -53,11 +53,15 @@ class ObjectGeometry:
             # A probe touches with its tip, whose flat end may be smaller than the
             # sample spacing: make sure it is a CLP candidate (and a face of its own).
             tip = np.asarray(model.tip, dtype=float)
-            near_tip = (np.linalg.norm(points - tip, axis=1) < 1e-3) & (normals[:, 2] > 0.9)
-            if not near_tip.any():
+            tip_idx = np.flatnonzero((np.linalg.norm(points - tip, axis=1) < 1e-3) & (normals[:, 2] > 0.9))
+            if len(tip_idx) == 0:
                 points = np.vstack([points, tip])
                 normals = np.vstack([normals, [0.0, 0.0, 1.0]])
-                faces.append(np.array([len(points) - 1]))
+                tip_idx = np.array([len(points) - 1])
+            in_faces = np.concatenate(faces) if faces else np.zeros(0, dtype=np.int64)
+            if not np.isin(tip_idx, in_faces).all():
+                faces = [f[~np.isin(f, tip_idx)] for f in faces]
+                faces = [f for f in faces if len(f)] + [tip_idx]
         tree = cKDTree(points)
         k = min(max_neighbors, len(points))
         dist, idx = tree.query(points, k=k)
