@@ -311,3 +311,16 @@ def test_unknown_backend():
     r, D = random_problems(rng, 2)
     with pytest.raises(ValueError, match="backend"):
         solve_contact_wrench(r, D, np.ones(6), backend="cuda")
+
+
+def test_auto_falls_back_to_numpy_without_numba(monkeypatch):
+    import multiscope.estimator.cone_qp as cone_qp
+
+    monkeypatch.setattr(cone_qp, "_NUMBA_KERNEL", False)  # as if numba were missing
+    rng = np.random.default_rng(11)
+    r, D = random_problems(rng, 50)
+    G = rng.normal(size=6)
+    ref = solve_contact_wrench(r, D, G, backend="numpy")
+    np.testing.assert_array_equal(solve_contact_wrench(r, D, G, backend="auto").loss, ref.loss)
+    with pytest.raises(ValueError, match="numba"):
+        solve_contact_wrench(r, D, G, backend="numba")

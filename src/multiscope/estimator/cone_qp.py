@@ -43,6 +43,7 @@ Python threads). ``benchmarks/qp_throughput.py`` measures both against
 from __future__ import annotations
 
 import os
+import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -508,7 +509,8 @@ def _solve_chunk(r, D, gamma, W, P, coef, ws, out_alpha, out_force, out_wrench, 
 # Optional numba kernel: the same algorithm, one problem at a time, compiled
 # --------------------------------------------------------------------------
 
-_NUMBA_KERNEL = None
+_NUMBA_KERNEL = None  # None: not tried yet; False: unavailable; else the compiled kernel
+_NUMBA_LOCK = threading.Lock()
 
 
 def _numba_kernel():
@@ -518,14 +520,19 @@ def _numba_kernel():
     tie-breaking, same interior decomposition), so the two backends agree to
     rounding; the numpy kernel is the reference the tests hold it to.
     """
-    global _NUMBA_KERNEL
-    if _NUMBA_KERNEL is not None:
+    with _NUMBA_LOCK:
+        if _NUMBA_KERNEL is None:
+            _build_numba_kernel()
         return _NUMBA_KERNEL or None
+
+
+def _build_numba_kernel() -> None:
+    global _NUMBA_KERNEL
     try:
         import numba
     except ImportError:
         _NUMBA_KERNEL = False
-        return None
+        return
 
     # Serial and GIL-free: the caller runs it on slices in its own threads
     # (no OpenMP pool, so it is fork-safe and thread-safe).
@@ -706,11 +713,10 @@ def _numba_kernel():
         out = (np.empty((1, 4)), np.empty((1, 3)), np.empty((1, 6)), np.empty(1))
         kernel(np.zeros((1, 3)), D, np.ones((1, 6)), np.eye(6)[None], 0, 1, *out)
     except Exception as exc:  # numba's own errors: fall back to the numpy kernel
-        warnings.warn(f"cone_qp: numba kernel unavailable ({exc!r}); using numpy", RuntimeWarning, stacklevel=3)
+        warnings.warn(f"cone_qp: numba kernel unavailable ({exc!r}); using numpy", RuntimeWarning, stacklevel=4)
         _NUMBA_KERNEL = False
-        return None
+        return
     _NUMBA_KERNEL = kernel
-    return kernel
 
 
 def solve_contact_wrench(
