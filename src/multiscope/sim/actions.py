@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as p
+from multiscope.sim._pybullet import p
 import trimesh
 
 from multiscope.errors import ConfigError, UnreachableError

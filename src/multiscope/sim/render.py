@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
+from multiscope.sim._pybullet import p
 
 from multiscope.episode import Episode, Truth
 from multiscope.errors import ConfigError

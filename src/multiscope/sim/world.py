@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from multiscope.sim._pybullet import connect_direct, p
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
@@ -118,7 +118,7 @@ class SimWorld:
 
     def __init__(self, robot: RobotConfig | None = None, *, table: bool = True):
         self.robot = robot if robot is not None else load_robot_config()
-        self.client = p.connect(p.DIRECT)
+        self.client = connect_direct()
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         self.bodies: dict[str, int] = {}
         self.held: dict[str, HeldObject] = {}
