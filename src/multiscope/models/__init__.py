@@ -209,6 +209,7 @@ def load_model(
 def _build(name, mesh, info, params, seg_defaults, seg_override, role, fixed_width):
     t0 = time.perf_counter()
     points, normals, _ = sample_surface(mesh, params["spacing"], seed=params["seed"])
+    grasp_width = fixed_width if fixed_width is not None else _grasp_width(points, info.get("source", name))
     t1 = time.perf_counter()
     grid = GridSDF.from_mesh(mesh, params["sdf_resolution"], params["sdf_padding"])
     t2 = time.perf_counter()
@@ -216,7 +217,6 @@ def _build(name, mesh, info, params, seg_defaults, seg_override, role, fixed_wid
     seg.update(seg_override)
     faces = segment(points, normals, seg["n_clusters"], seg["eps"], seg["min_samples"], seed=params["seed"])
     t3 = time.perf_counter()
-    grasp_width = fixed_width if fixed_width is not None else _grasp_width(points, info.get("source", name))
     tip = np.asarray(BUILTIN_SPECS[name].tip, dtype=float) if name in BUILTIN_SPECS and BUILTIN_SPECS[name].tip else None
     meta = {
         "name": name,

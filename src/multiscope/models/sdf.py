@@ -14,8 +14,9 @@ distance negative inside, gradient the outward unit direction.
   guarantees. The node gradient is the exact one too, ``(p - closest) / d``
   (the pseudonormal on the surface), so no finite-difference smoothing.
 * **Querying.** Trilinear interpolation of distance and gradient (packed as one
-  ``(nx, ny, nz, 4)`` float32 table) in one numba kernel over both cores, which
-  also does the outside-the-grid bound and the normalisation. Four
+  ``(nx, ny, nz, 4)`` float32 table) in one serial, GIL-free numba kernel, which
+  also does the outside-the-grid bound and the normalisation; large queries are
+  split over a thread per core. Four
   ``scipy.ndimage.map_coordinates(order=1)`` calls plus the NumPy around them
   take ~0.4 s per 10^6 points here (map_coordinates holds the GIL, so threads do
   not help); that path stays as the fallback and the kernel's test reference.
@@ -30,6 +31,9 @@ ours): slow, independent of the grid code, the reference the tests compare to.
 """
 
 from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import trimesh
@@ -67,52 +71,71 @@ def _query_reference(table, origin, resolution, points):
 try:  # numba is a dependency; the fallback keeps the package importable without it
     import numba
 
-    @numba.njit(parallel=True, cache=True)
+    @numba.njit(nogil=True, cache=True)
     def _query_kernel(table, origin, resolution, points, distance, gradient):  # pragma: no cover - compiled
         nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
         inv_h = 1.0 / resolution
-        hi = np.empty(3)
-        hi[0] = origin[0] + resolution * (nx - 1)
-        hi[1] = origin[1] + resolution * (ny - 1)
-        hi[2] = origin[2] + resolution * (nz - 1)
-        for k in numba.prange(points.shape[0]):
-            q = np.empty(3)
-            off2 = 0.0
-            for a in range(3):
-                v = min(max(points[k, a], origin[a]), hi[a])
-                off2 += (points[k, a] - v) ** 2
-                q[a] = v
-            gx = (q[0] - origin[0]) * inv_h
-            gy = (q[1] - origin[1]) * inv_h
-            gz = (q[2] - origin[2]) * inv_h
+        hx = origin[0] + resolution * (nx - 1)
+        hy = origin[1] + resolution * (ny - 1)
+        hz = origin[2] + resolution * (nz - 1)
+        for k in range(points.shape[0]):
+            px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+            qx = min(max(px, origin[0]), hx)
+            qy = min(max(py, origin[1]), hy)
+            qz = min(max(pz, origin[2]), hz)
+            gx = (qx - origin[0]) * inv_h
+            gy = (qy - origin[1]) * inv_h
+            gz = (qz - origin[2]) * inv_h
             i = min(int(gx), nx - 2)
             j = min(int(gy), ny - 2)
             m = min(int(gz), nz - 2)
             fx = gx - i
             fy = gy - j
             fz = gz - m
-            val = np.empty(4)
-            for c in range(4):
-                c00 = table[i, j, m, c] * (1 - fz) + table[i, j, m + 1, c] * fz
-                c01 = table[i, j + 1, m, c] * (1 - fz) + table[i, j + 1, m + 1, c] * fz
-                c10 = table[i + 1, j, m, c] * (1 - fz) + table[i + 1, j, m + 1, c] * fz
-                c11 = table[i + 1, j + 1, m, c] * (1 - fz) + table[i + 1, j + 1, m + 1, c] * fz
-                c0 = c00 * (1 - fy) + c01 * fy
-                c1 = c10 * (1 - fy) + c11 * fy
-                val[c] = c0 * (1 - fx) + c1 * fx
-            d = val[0]
+            w000 = (1 - fx) * (1 - fy) * (1 - fz)
+            w001 = (1 - fx) * (1 - fy) * fz
+            w010 = (1 - fx) * fy * (1 - fz)
+            w011 = (1 - fx) * fy * fz
+            w100 = fx * (1 - fy) * (1 - fz)
+            w101 = fx * (1 - fy) * fz
+            w110 = fx * fy * (1 - fz)
+            w111 = fx * fy * fz
+            v0 = 0.0
+            v1 = 0.0
+            v2 = 0.0
+            v3 = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    for dm in range(2):
+                        if di == 0:
+                            if dj == 0:
+                                w = w001 if dm else w000
+                            else:
+                                w = w011 if dm else w010
+                        else:
+                            if dj == 0:
+                                w = w101 if dm else w100
+                            else:
+                                w = w111 if dm else w110
+                        v0 += w * table[i + di, j + dj, m + dm, 0]
+                        v1 += w * table[i + di, j + dj, m + dm, 1]
+                        v2 += w * table[i + di, j + dj, m + dm, 2]
+                        v3 += w * table[i + di, j + dj, m + dm, 3]
+            ox, oy, oz = px - qx, py - qy, pz - qz
+            off2 = ox * ox + oy * oy + oz * oz
             if off2 > 0.0:
-                b = max(d, 0.0)
-                total = np.sqrt(off2 + b * b)
-                for a in range(3):
-                    val[1 + a] = (points[k, a] - q[a]) + b * val[1 + a]
-                d = total
-            norm = np.sqrt(val[1] ** 2 + val[2] ** 2 + val[3] ** 2)
+                b = max(v0, 0.0)
+                v0 = np.sqrt(off2 + b * b)
+                v1 = ox + b * v1
+                v2 = oy + b * v2
+                v3 = oz + b * v3
+            norm = np.sqrt(v1 * v1 + v2 * v2 + v3 * v3)
             if norm < 1e-12:
                 norm = 1.0
-            distance[k] = d
-            for a in range(3):
-                gradient[k, a] = val[1 + a] / norm
+            distance[k] = v0
+            gradient[k, 0] = v1 / norm
+            gradient[k, 1] = v2 / norm
+            gradient[k, 2] = v3 / norm
 
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
@@ -139,11 +162,38 @@ def query_grid(
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     origin = np.asarray(origin, dtype=np.float64)
     if use_numba and HAVE_NUMBA:
-        distance = np.empty(len(points))
-        gradient = np.empty((len(points), 3))
-        _query_kernel(table, origin, float(resolution), points, distance, gradient)
+        n = len(points)
+        distance = np.empty(n)
+        gradient = np.empty((n, 3))
+        workers = _WORKERS if n >= _CHUNK_MIN else 1
+        if workers == 1:
+            _query_kernel(table, origin, float(resolution), points, distance, gradient)
+        else:
+            bounds = np.linspace(0, n, workers + 1).astype(int)
+            jobs = [
+                _executor().submit(_query_kernel, table, origin, float(resolution), points[a:b], distance[a:b], gradient[a:b])
+                for a, b in zip(bounds[:-1], bounds[1:])
+            ]
+            for job in jobs:
+                job.result()
         return distance, gradient
     return _query_reference(table, origin, float(resolution), points)
+
+
+# Large queries are split over threads, each running the serial GIL-free kernel.
+# (Not numba's parallel=True: its default workqueue threading layer aborts when
+# two Python threads call a parallel kernel at once, and the estimator may.)
+_WORKERS = max(1, min(4, os.cpu_count() or 1))
+_CHUNK_MIN = 100_000
+_pool: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def _executor() -> ThreadPoolExecutor:
+    """A thread pool for this process (a forked child makes its own: threads do not survive fork)."""
+    global _pool
+    if _pool is None or _pool[0] != os.getpid():
+        _pool = (os.getpid(), ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="multiscope-sdf"))
+    return _pool[1]
 
 
 def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
