@@ -86,6 +86,11 @@ class ObjectGeometry:
         return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree, face_of,
                    center, radius)
 
+    def normal_at(self, points_O: np.ndarray) -> np.ndarray:
+        """The outward normal ``(n, 3)`` of the surface sample nearest each point ``(n, 3)`` (exact mesh normals)."""
+        _, idx = self.tree.query(points_O)
+        return self.normals_O[idx]
+
     def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""
         sizes = np.array([len(f) for f in self.faces])

@@ -98,7 +98,8 @@ def line_of_action(wrench_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf: SignedDistance,
-                      center_O: np.ndarray, radius: float, n_samples: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      center_O: np.ndarray, radius: float, n_samples: int = 128,
+                      normal_at=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a line of action first enters the object, for every pose at once.
 
     Walking along ``+d`` (the force pushes into the object) from outside the
@@ -109,6 +110,8 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
         r0_E, d_E: the line (``(3,)`` each, E frame), from :func:`line_of_action`.
         E_T_O: ``(n, 4, 4)`` candidate poses.
         center_O, radius: a sphere in O that bounds the object.
+        normal_at: optional ``points_O (n, 3) -> outward unit normals (n, 3)``; by
+            default the SDF's gradient (which a grid smooths at sharp edges and tips).
     Returns:
         ``(points_E (n, 3), angle (n,), hit (n,))``: the entry point, the angle (rad)
         between ``-d`` and the outward surface normal there, and whether the line
@@ -136,7 +139,7 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
     u_star = u[rows, k] + frac * (u[rows, k + 1] - u[rows, k])
     entry_E = r0_E + u_star[:, None] * d_E
     entry_O = transform_points(O_T_E, entry_E[:, None, :])[:, 0]
-    _, grad_O = sdf(entry_O)
+    grad_O = sdf(entry_O)[1] if normal_at is None else normal_at(np.nan_to_num(entry_O))
     d_O = np.einsum("nji,j->ni", E_T_O[:, :3, :3], d_E)  # R^T d per pose
     cos = -np.einsum("nj,nj->n", d_O, grad_O) / np.maximum(np.linalg.norm(grad_O, axis=1), 1e-12)
     angle = np.arccos(np.clip(cos, -1.0, 1.0))

@@ -241,7 +241,7 @@ class MultiScope:
                 geo = self.objects[arm].geometry
                 r0, d = entry["lines"][arm]
                 pts_E, angle, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses[arm]), geo.sdf,
-                                                        geo.center_O, geo.radius)
+                                                        geo.center_O, geo.radius, normal_at=geo.normal_at)
                 if sigma is not None:
                     cost = 0.5 * (np.nan_to_num(angle) / sigma) ** 2
                 else:
