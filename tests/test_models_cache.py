@@ -125,3 +125,14 @@ def test_default_directory_follows_the_environment(tmp_path, monkeypatch):
     assert cache.default_cache_dir() == tmp_path / "here"
     monkeypatch.delenv("MULTISCOPE_CACHE")
     assert cache.default_cache_dir().parts[-2:] == (".cache", "multiscope")
+
+
+def test_changed_builtin_defaults_select_a_new_file(tmp_path, monkeypatch):
+    from multiscope.models.tools import BUILTIN_SPECS
+
+    a, _ = _fresh("pawl", tmp_path)
+    spec = BUILTIN_SPECS["pawl"]
+    monkeypatch.setitem(spec.segmentation, "eps", 0.05)  # a new default must not be served a stale file
+    b, _ = _fresh("pawl", tmp_path)
+    assert b.info["cache"]["hit"] is False and b.info["cache"]["path"] != a.info["cache"]["path"]
+    assert len(b.faces) < len(a.faces)

@@ -105,3 +105,15 @@ def test_grid_on_a_box_is_exact_at_nodes_and_trilinear_between():
     d, g = grid(np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]]))
     assert np.allclose(d, [-0.005, 0.01], atol=1e-6)
     assert np.allclose(g[1], [1.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_concurrent_queries_from_threads_agree():
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = load_model("pawl")
+    rng = np.random.default_rng(1)
+    batches = [rng.uniform(model.sdf.box_min, model.sdf.box_max, (250_000, 3)) for _ in range(4)]
+    serial = [model.sdf(b)[0] for b in batches]
+    with ThreadPoolExecutor(4) as pool:
+        threaded = list(pool.map(lambda b: model.sdf(b)[0], batches))
+    assert all(np.array_equal(a, b) for a, b in zip(serial, threaded))

@@ -48,6 +48,23 @@ def add_mesh_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _load_reporting_warnings(spec, command: str, **kwargs):
+    """load_model, with its ModelWarnings (a repaired mesh, a rebuilt cache file) as one stderr line each."""
+    import warnings
+
+    from multiscope.models import ModelWarning, load_model
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ModelWarning)
+        model = load_model(spec, **kwargs)
+    for w in caught:
+        if issubclass(w.category, ModelWarning):
+            print(f"multiscope {command}: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return model
+
+
 def _tool_rows() -> list[dict]:
     from multiscope.models import BUILTIN_TOOLS, list_tools, load_model
 
@@ -98,7 +115,8 @@ def run_segment(args: argparse.Namespace) -> int:
         raise ConfigError(f"--eps {args.eps}: that is {args.eps:g} m; eps is in metres (e.g. 0.004)")
     if args.min_samples is not None and args.min_samples < 1:
         raise ConfigError(f"--min-samples {args.min_samples}: expected a positive integer")
-    model = load_model(args.tool, scale=args.scale, units=args.units, grasp_point=args.grasp_point, seed=args.seed)
+    model = _load_reporting_warnings(args.tool, "segment", scale=args.scale, units=args.units,
+                                     grasp_point=args.grasp_point, seed=args.seed)
     params = dict(model.info["segmentation"])
     for key, value in (("n_clusters", args.clusters), ("eps", args.eps), ("min_samples", args.min_samples)):
         if value is not None:

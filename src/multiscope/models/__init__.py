@@ -49,7 +49,7 @@ __all__ = [
 BUILTIN_TOOLS: tuple[str, ...] = tuple(BUILTIN_SPECS)
 
 # Bump when anything about how a model is built changes (sampling, grid, tools).
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 
 _memo: dict[str, ObjectModel] = {}
 
@@ -176,6 +176,9 @@ def load_model(
         "sdf_padding": float(sdf_padding),
         "seed": int(seed),
         "segmentation": seg_override,
+        # a built-in's own defaults and facts, so that changing them invalidates its cache files
+        "defaults": {"segmentation": seg_defaults, "role": role, "grasp_width": fixed_width,
+                     "tip": list(BUILTIN_SPECS[name].tip or ()) if name in BUILTIN_SPECS else None},
     }
     key = _cache.build_key(digest, params)
     if use_cache and key in _memo:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from multiscope.models import fingers
+from multiscope.models.tools import PALM_CLEARANCE_Z
 
 
 def _pyplot():
@@ -48,7 +49,8 @@ def draw_tools(models, path: str) -> None:
         ax.add_patch(Rectangle((-0.5 * fingers.PAD_WIDTH * mm, -0.5 * fingers.PAD_HEIGHT * mm), fingers.PAD_WIDTH * mm,
                                fingers.PAD_HEIGHT * mm, fc="tab:orange", alpha=0.55, ec="tab:orange", zorder=3, label="finger pad"))
         ax.add_patch(Rectangle((-px, z0 - 8), 2 * px, 8, fc="0.35", ec="0.2", zorder=3, label="palm"))
-        ax.axhline(-25.0, color="tab:purple", lw=0.8, ls=":", zorder=2, label="z = -25 mm (lowest allowed)")
+        z_low = PALM_CLEARANCE_Z * mm
+        ax.axhline(z_low, color="tab:purple", lw=0.8, ls=":", zorder=2, label=f"z = {z_low:.0f} mm (lowest allowed)")
         L = 18.0
         ax.annotate("", xy=(L, 0), xytext=(0, 0), arrowprops=dict(arrowstyle="-|>", color="tab:red", lw=1.8), zorder=5)
         ax.annotate("", xy=(0, L), xytext=(0, 0), arrowprops=dict(arrowstyle="-|>", color="tab:blue", lw=1.8), zorder=5)

@@ -342,7 +342,7 @@ BUILTIN_SPECS: dict[str, ToolSpec] = {
     "wrench": ToolSpec(
         name="wrench",
         role="tool",
-        description="open-end wrench, 1/2\" (12.7 mm) jaws, 8 mm flat, 175 mm long",
+        description="open-end wrench, 1/2\" (12.7 mm) jaws, 8 mm flat, 174 mm long",
         build=build_wrench,
         grasp_width=WRENCH["thickness"] * MM,
         segmentation=dict(n_clusters=13, eps=4.0 * MM, min_samples=4),
@@ -361,7 +361,7 @@ BUILTIN_SPECS: dict[str, ToolSpec] = {
     "pawl": ToolSpec(
         name="pawl",
         role="tool",
-        description="ratchet pawl with a hooked tooth, 6 mm plate, 127 mm long",
+        description="ratchet pawl with a hooked tooth, 6 mm plate, 126 mm long",
         build=build_pawl,
         grasp_width=PAWL["thickness"] * MM,
         segmentation=dict(n_clusters=14, eps=4.0 * MM, min_samples=4),
