@@ -114,20 +114,19 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
 # --------------------------------------------------------------------------
 
 
-def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _tangent_basis(n: np.ndarray) -> tuple[tuple, tuple]:
     """Orthonormal tangents ``(t1, t2)`` with ``t1 x t2 = n`` for unit ``n`` ``(N, 3)``.
 
-    Branchless construction of Duff et al., "Building an Orthonormal Basis,
-    Revisited" (JCGT 2017): exact for every unit normal, no near-parallel
-    helper axis to fail on.
+    Returned as component tuples ``((t1x, t1y, t1z), (t2x, t2y, t2z))`` of
+    ``(N,)`` arrays. Branchless construction of Duff et al., "Building an
+    Orthonormal Basis, Revisited" (JCGT 2017): exact for every unit normal, no
+    near-parallel helper axis to fail on.
     """
     nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
     sign = np.where(nz >= 0.0, 1.0, -1.0)
     a = -1.0 / (sign + nz)
     b = nx * ny * a
-    t1 = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
-    t2 = np.stack([b, sign + ny * ny * a, -ny], axis=1)
-    return t1, t2
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx), (b, sign + ny * ny * a, -ny)
 
 
 def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -> np.ndarray:
@@ -166,13 +165,14 @@ def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -
     sin_b = mu * cos_b
     phi = 2.0 * np.pi * np.arange(n_fc) / n_fc
     ct, st = sin_b * np.cos(phi), sin_b * np.sin(phi)
-    D = (
-        cos_b * n[:, None, :]
-        + ct[None, :, None] * t1[:, None, :]
-        + st[None, :, None] * t2[:, None, :]
-    )
-    # Renormalise away the last ulp so the generators are unit to rounding.
-    D /= np.linalg.norm(D, axis=2, keepdims=True)
+    # One (N, n_fc) pass per component; unit to rounding (cos^2 + sin^2 = 1).
+    D = np.empty((n.shape[0], n_fc, 3))
+    comp = np.empty((n.shape[0], n_fc))
+    for c in range(3):
+        np.multiply(t1[c][:, None], ct, out=comp)
+        comp += t2[c][:, None] * st
+        comp += (cos_b * n[:, c])[:, None]
+        D[:, :, c] = comp
     return D
 
 
