@@ -31,7 +31,7 @@ direction, z out through the fingertips (DESIGN.md). ``ArmConfig.fk(q)`` gives
 The default set-up (``robot/data/bimanual_panda.json``, :func:`load_robot_config`
 with no argument) is two Pandas on one table (top at z = 0), bases 1.1 m apart on
 the world x axis, facing each other. The tool arm (base at x = -0.55 m) holds the
-tool still at its home configuration, the presentation pose: E at (0, 0, 0.42) m,
+tool still at its home configuration, the presentation pose: E at (0, 0, 0.5) m,
 the tool reaching sideways (E z = +y_W), its flat face toward the probe arm
 (E y = +x_W), E x up. Every in-plane face normal of a tool then faces a direction
 the probe arm (base at x = +0.55 m, yawed by pi) can poke from.

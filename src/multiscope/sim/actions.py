@@ -280,12 +280,14 @@ def reach_action(
     *,
     check_penetration: bool = True,
     check_clearance: bool = True,
+    max_starts: int | None = None,
 ) -> ReachedAction:
     """Move the probe arm so the probe pushes on ``spec``, with the tool arm where it is.
 
     Args:
         world: a :class:`multiscope.sim.world.SimWorld` holding tool and probe.
         spec: the action, in the tool's O.
+        max_starts: try only this many IK starts (nearest first); all of them if None.
     Raises:
         UnreachableError: no IK solution within 1 mm / 1 deg, or the reached pose makes the
         objects interpenetrate or the arms collide (the message says which and by how much).
@@ -304,6 +306,8 @@ def reach_action(
         return -float(np.dot(probe_arm.fk(q)[:3, :3] @ axis_E, push_W))
 
     seeds.sort(key=axis_gap)
+    if max_starts is not None:
+        seeds = seeds[:max_starts]
     # Rejections by kind: kind -> list of (size, text); the message reports the mildest of each.
     reasons: dict[str, list[tuple[float, str]]] = {}
 

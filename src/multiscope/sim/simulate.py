@@ -36,6 +36,8 @@ FORCE_N = 3.0  # normal force of a poke (N), as in the paper
 MAX_OFFSET_DRAWS = 1000
 #: Random actions: candidates tried per requested action before giving up.
 RANDOM_TRIES_PER_ACTION = 40
+#: Random actions: IK starts tried per candidate (nearest first); a miss draws the next candidate.
+RANDOM_MAX_STARTS = 4
 GENERATOR = "multiscope.sim 1"
 
 
@@ -188,7 +190,7 @@ def _run_actions(world: SimWorld, tool: ObjectModel, actions, rng: np.random.Gen
             (spec,) = random_action_candidates(tool, rng, 1)
             tries += 1
             try:
-                reached.append(reach_action(world, spec))
+                reached.append(reach_action(world, spec, max_starts=RANDOM_MAX_STARTS))
             except UnreachableError as exc:
                 last = str(exc)
         return reached
