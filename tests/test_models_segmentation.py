@@ -157,3 +157,15 @@ def test_random_seeds_fraction_and_count():
     # deterministic for a seed
     assert np.array_equal(sample_random_seeds(model, 50, np.random.default_rng(9)),
                           sample_random_seeds(model, 50, np.random.default_rng(9)))
+
+
+def test_auto_parameters_on_a_faceted_cylinder():
+    mesh = trimesh.creation.cylinder(radius=0.01, height=0.08, sections=64)
+    points, normals, face_index = sample_surface(mesh, 1.5e-3, seed=0)
+    auto = auto_parameters(points, normals)
+    assert 15 <= auto["n_clusters"] <= 30  # 64 facets + 2 caps grouped at ~20 deg
+    assert 1.5e-3 * 2.5 <= auto["eps"] <= 1.5e-3 * 3.5
+    faces = segment(points, normals, **auto)
+    caps = [f for f in faces if abs(normals[f[0], 2]) > 0.99]
+    assert len(caps) == 2 and all(len(f) == np.sum(np.abs(normals[:, 2] - normals[f[0], 2]) < 1e-9) for f in caps)
+    assert 20 <= len(faces) <= 40

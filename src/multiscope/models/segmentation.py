@@ -11,8 +11,9 @@ orientations. The built-ins' ``n_clusters`` is that number (see
 :data:`multiscope.models.tools.BUILTIN_SPECS`), so every flat face is its own face.
 
 For a user's mesh, :func:`auto_parameters` chooses: ``n_clusters`` = the number
-of face-normal directions more than ~10 deg apart (complete-linkage clustering
-of the unique normals, at most 64), ``eps`` = 2.5x the samples' median
+of face-normal directions more than ~20 deg apart (complete-linkage clustering
+of the unique normals, at most 64; at 10 deg a finely faceted cylinder splits
+into strips too narrow for DBSCAN to hold together), ``eps`` = 2.5x the samples' median
 nearest-neighbour distance (DBSCAN then joins a face's samples but not two
 faces a few millimetres apart), ``min_samples`` = 4.
 """
@@ -26,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from multiscope.errors import ConfigError
 
-AUTO_ANGLE_DEG = 10.0
+AUTO_ANGLE_DEG = 20.0
 AUTO_MAX_CLUSTERS = 64
 
 
@@ -74,7 +75,8 @@ def segment_details(
         )
     uniq = unique_normals(normals)
     k = int(min(n_clusters, len(uniq)))
-    kmeans = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(uniq)
+    # many restarts for a few distinct normals (exact clusters), fewer for curved meshes
+    kmeans = KMeans(n_clusters=k, n_init=10 if len(uniq) <= 500 else 3, random_state=seed).fit(uniq)
     groups = kmeans.predict(normals)
     face_labels = np.full(len(points), -1, dtype=np.int64)
     faces: list[np.ndarray] = []
