@@ -302,9 +302,11 @@ def _read_json(path: str | Path, what: str) -> tuple[dict, str]:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        hint = " (truncated?)" if exc.pos >= len(text.rstrip()) - 1 else ""
+        stripped = text.rstrip()
+        truncated = exc.pos >= len(stripped) - 1 or not stripped.endswith("}")
+        hint = " (truncated?)" if truncated else ""
         raise EpisodeError(
-            f"{source}: not valid JSON{hint}: {exc.msg} at line {exc.lineno} column {exc.colno}"
+            f"{source}: not valid JSON{hint}: {exc.msg} (line {exc.lineno}, column {exc.colno})"
         ) from None
     return data, source
 
