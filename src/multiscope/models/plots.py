@@ -101,7 +101,13 @@ def draw_segmentation(model, seg, path: str) -> None:
     face_colours = _face_colours(max(1, len(seg.faces)))
     for i, face in enumerate(seg.faces):
         colours[face] = face_colours[i]
-    ax_f.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=3, depthshade=False)
+    elev, azim = 20.0, -60.0
+    e, a = np.deg2rad(elev), np.deg2rad(azim)
+    towards_camera = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    # draw only the samples facing the camera, far ones first: no speckle from the back faces
+    facing = model.surface_normals @ towards_camera > -0.05
+    order = np.flatnonzero(facing)[np.argsort(pts[facing] @ towards_camera)]
+    ax_f.scatter(pts[order, 0], pts[order, 1], pts[order, 2], c=colours[order], s=4, depthshade=False)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo))
     ax_f.set_xlim(centre[0] - half, centre[0] + half)
@@ -111,7 +117,7 @@ def draw_segmentation(model, seg, path: str) -> None:
     ax_f.set_xlabel("x (mm)")
     ax_f.set_ylabel("y (mm)")
     ax_f.set_zlabel("z (mm)")
-    ax_f.view_init(elev=20, azim=-60)
+    ax_f.view_init(elev=elev, azim=azim)
     ax_f.set_title(f"{model.name} segmentation: {len(seg.faces)} faces", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
