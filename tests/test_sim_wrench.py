@@ -72,7 +72,8 @@ def test_noise_statistics_match_the_level():
         noisy, cov = add_wrench_noise(clean[k], level, rng)
         sigma = np.sqrt(np.diag(cov))
         np.testing.assert_allclose(sigma[:3], level * np.linalg.norm(clean[k, :3]), rtol=1e-12)
-        np.testing.assert_allclose(sigma[3:], level * np.linalg.norm(clean[k, 3:]), rtol=1e-12)
+        expected_T = level * max(np.linalg.norm(clean[k, 3:]), 0.01 * np.linalg.norm(clean[k, :3]))
+        np.testing.assert_allclose(sigma[3:], expected_T, rtol=1e-12)
         assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
         z[k] = (noisy - clean[k]) / sigma
     # Standardised residuals are N(0, 1): mean within 4 standard errors, std within 4 of its own.
@@ -81,6 +82,11 @@ def test_noise_statistics_match_the_level():
     assert abs(z.std() - 1.0) < 4 / np.sqrt(2 * m)
     for col in range(6):
         assert abs(z[:, col].std() - 1.0) < 4 / np.sqrt(2 * n)
+    # The paper's rule exactly without the floor; the floor holds for an axial poke.
+    _, cov = add_wrench_noise(np.array([0, 0, 3.0, 1e-7, 0, 0]), level, rng, torque_floor_length=0.0)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), [0.15] * 3 + [5e-9] * 3, rtol=1e-12)
+    _, cov = add_wrench_noise(np.array([0, 0, 3.0, 1e-7, 0, 0]), level, rng)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov))[3:], [0.05 * 0.03] * 3, rtol=1e-12)
     # No noise, no change.
     same, cov0 = add_wrench_noise(clean[0], 0.0, rng)
     np.testing.assert_array_equal(same, clean[0])
@@ -96,7 +102,7 @@ def test_simulated_noise_is_the_asked_fraction(models):
         for arm in ARMS:
             np.testing.assert_array_equal(noisy.joint_positions[arm], clean.joint_positions[arm])
             sigma_F = level * np.linalg.norm(clean.wrenches[arm][:, :3], axis=1)
-            sigma_T = level * np.linalg.norm(clean.wrenches[arm][:, 3:], axis=1)
+            sigma_T = level * np.maximum(np.linalg.norm(clean.wrenches[arm][:, 3:], axis=1), 0.01 * FORCE_N)
             expected_cov = np.stack([np.diag([sf**2] * 3 + [st**2] * 3) for sf, st in zip(sigma_F, sigma_T)])
             np.testing.assert_allclose(noisy.sensor_covariance[arm], expected_cov, rtol=1e-9, atol=1e-15)
             delta = noisy.wrenches[arm] - clean.wrenches[arm]

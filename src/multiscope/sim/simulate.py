@@ -27,7 +27,7 @@ from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR
 from multiscope.robot.config import RobotConfig, load_robot_config
 from multiscope.sim.actions import ActionSpec, ReachedAction, named_actions, random_action_candidates, reach_action
-from multiscope.sim.wrench import add_wrench_noise, recorded_wrench
+from multiscope.sim.wrench import TORQUE_FLOOR_LENGTH, add_wrench_noise, recorded_wrench
 from multiscope.sim.world import SimWorld, grasp_problem
 from multiscope.transforms import invert
 
@@ -104,6 +104,7 @@ def simulate_episode(
     noise: float = 0.0,
     seed: int = 0,
     robot: RobotConfig | None = None,
+    torque_noise_floor: float = TORQUE_FLOOR_LENGTH,
     keep_world: bool = False,
 ) -> tuple[Episode, Truth]:
     """Simulate one episode of pokes.
@@ -120,6 +121,8 @@ def simulate_episode(
             records ``sensor_covariance``.
         seed: seeds offsets, random actions and noise (independent streams).
         robot: the set-up; the default bimanual Panda one if None.
+        torque_noise_floor: lever arm (m) of the torque-noise floor, ``sigma_T >= noise*|F|*this``
+            (see :func:`multiscope.sim.wrench.add_wrench_noise`); 0 is the paper's rule exactly.
         keep_world: also return the open :class:`SimWorld` (the caller closes it).
     Returns:
         ``(episode, truth)``, or ``(episode, truth, world)`` with ``keep_world``.
@@ -150,13 +153,14 @@ def simulate_episode(
         world.hold("tool", tool, poses["tool"])
         world.hold("probe", probe, poses["probe"])
         reached = _run_actions(world, tool, actions, action_rng)
-        episode, truth = _record(world, robot, tool, probe, poses, reached, noise, noise_rng)
+        episode, truth = _record(world, robot, tool, probe, poses, reached, noise, noise_rng, torque_noise_floor)
         episode.meta.update(
             {
                 "generator": GENERATOR,
                 "seed": int(seed),
                 "actions": actions if isinstance(actions, (str, int)) else "list",
                 "noise": float(noise),
+                "torque_noise_floor_m": float(torque_noise_floor),
                 "force_N": FORCE_N,
             }
         )
@@ -197,7 +201,7 @@ def _run_actions(world: SimWorld, tool: ObjectModel, actions, rng: np.random.Gen
     return [reach_action(world, spec) for spec in _as_specs(actions)]
 
 
-def _record(world, robot, tool, probe, poses, reached, noise, noise_rng) -> tuple[Episode, Truth]:
+def _record(world, robot, tool, probe, poses, reached, noise, noise_rng, torque_floor) -> tuple[Episode, Truth]:
     n = len(reached)
     q = {arm: np.zeros((n, 7)) for arm in ARMS}
     widths = {arm: np.zeros(n) for arm in ARMS}
@@ -220,7 +224,7 @@ def _record(world, robot, tool, probe, poses, reached, noise, noise_rng) -> tupl
             contact_E[arm][i] = (invert(W_T_E) @ np.append(r.contact_W, 1.0))[:3]
             wrench = recorded_wrench(world, arm, r.contact_W, force[arm])
             if noise > 0:
-                wrench, covs[arm][i] = add_wrench_noise(wrench, noise, noise_rng)
+                wrench, covs[arm][i] = add_wrench_noise(wrench, noise, noise_rng, torque_floor_length=torque_floor)
             wrenches[arm][i] = wrench
         action_info.append(
             {

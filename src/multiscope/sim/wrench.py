@@ -51,21 +51,35 @@ def recorded_wrench(world, arm_name: str, contact_W: np.ndarray, force_W: np.nda
     return wrench_from_joint_torques(tau, J_E, W_T_E)
 
 
+#: Torque-noise floor as a lever arm (m): ``sigma_T >= level * |F| * TORQUE_FLOOR_LENGTH``.
+TORQUE_FLOOR_LENGTH = 0.01
+
+
 def add_wrench_noise(
-    wrench: np.ndarray, level: float, rng: np.random.Generator
+    wrench: np.ndarray, level: float, rng: np.random.Generator, *, torque_floor_length: float = TORQUE_FLOOR_LENGTH
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian noise per Sec. IV-C: ``sigma_F = level*|F|``, ``sigma_T = level*|T|`` per axis.
+
+    One departure from the paper, for the estimator's sake: ``sigma_T`` is at least
+    ``level * |F| * torque_floor_length``. A poke along the probe's own axis through E
+    has ``|T| ~ 1e-6 N·m``; the paper's rule would then record a torque "known" to
+    1e-7 N·m, and a whitening ``Sigma_m^-1/2`` of ~1e7 that lets that one channel
+    swamp every other. With the default 1 cm lever arm the floor only matters when
+    ``|T| < 1 cm * |F|`` (0.03 N·m for 3 N); 0 gives the paper's rule exactly.
 
     Args:
         wrench: ``(6,)`` ``[F; T]`` (N, N·m).
         level: ``n`` as a fraction (0.05 for 5 %); 0 leaves the wrench as it is.
         rng: the noise stream.
+        torque_floor_length: metres (see above).
     Returns:
-        ``(noisy (6,), covariance (6, 6))`` with covariance ``diag(sigma_F^2 x3, sigma_T^2 x3)``.
+        ``(noisy (6,), covariance (6, 6))``, the covariance ``diag(sigma_F^2 x3, sigma_T^2 x3)``
+        of the noise actually added.
     """
     wrench = np.asarray(wrench, dtype=float)
-    sigma_F = level * float(np.linalg.norm(wrench[:3]))
-    sigma_T = level * float(np.linalg.norm(wrench[3:]))
+    force = float(np.linalg.norm(wrench[:3]))
+    sigma_F = level * force
+    sigma_T = level * max(float(np.linalg.norm(wrench[3:])), torque_floor_length * force)
     sigma = np.array([sigma_F] * 3 + [sigma_T] * 3)
     noisy = wrench + rng.standard_normal(6) * sigma
     return noisy, np.diag(sigma**2)
