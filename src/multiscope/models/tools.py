@@ -18,6 +18,9 @@ the whole prior (tool: +-2 cm in x and z, +-15 deg; probe: +-1 cm, +-10 deg):
   interfaces with the Panda fingers), wide enough that the 18 x 20 mm finger
   pads stay mostly on it over the whole prior. The tab's thickness is the
   gripper opening, ``grasp_width`` (< 80 mm, the Panda's largest opening).
+  Over a 7x7x7 grid of the prior the pads' mid-plane is at least 32% inside a
+  tool (88% on average; the palm rule limits the worst corner) and 93% inside
+  the probe (tests/test_models_tools.py); the estimator asks for 25%.
 """
 
 from __future__ import annotations
@@ -124,7 +127,7 @@ def _extrude_xz(outline_mm: sg.Polygon, thickness_mm: float) -> trimesh.Trimesh:
 
 
 def _finish(mesh: trimesh.Trimesh, name: str) -> trimesh.Trimesh:
-    """Merge duplicate vertices, merge coplanar triangles' vertices, check it is a closed volume."""
+    """Merge duplicate vertices, orient normals outward, check it is a closed volume."""
     mesh.merge_vertices()
     mesh.remove_unreferenced_vertices()
     mesh.fix_normals()
