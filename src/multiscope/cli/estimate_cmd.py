@@ -92,7 +92,10 @@ def cmd_trial(args) -> int:
     def on_action(i: int, step: dict) -> None:
         _print_step(step, state["n"] or len(spec.use_actions or []) or 5)
 
-    record = run_trial(spec, config, on_action=on_action)
+    from multiscope.models import load_model
+
+    models = {"tool": load_model(args.tool), "probe": load_model(args.probe)}
+    record = run_trial(spec, config, models=models, on_action=on_action)
     truth = record["truth"]
     print("truth  tool  [x, z, θ] = "
           f"[{100 * truth['tool'][0]:.2f} cm, {100 * truth['tool'][1]:.2f} cm, {np.rad2deg(truth['tool'][2]):.2f}°]   "
@@ -108,7 +111,7 @@ def cmd_trial(args) -> int:
     if args.picture:
         from multiscope.experiments.plots import plot_trial
 
-        plot_trial(record, args.picture)
+        plot_trial(record, args.picture, models=models)
         print(f"wrote {args.picture}")
     return 0
 

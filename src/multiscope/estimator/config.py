@@ -61,7 +61,7 @@ class EstimatorConfig:
     # --- particles and steps -------------------------------------------------
     n_opp: int = 40  # object-pose particles per object (the paper's n_pp)
     n_pairs_scored: int = 256  # best cross pairs (by the cheap losses) that also get L_P
-    scope_steps: int = 14  # SCOPE steps per action (N_os)
+    scope_steps: int = 20  # SCOPE steps per action (N_os), as in SCOPE
     cpf_steps_first: int = 6  # CPFGrasp steps at the first SCOPE step of an action
     cpf_steps: int = 2  # warm-started CPFGrasp steps at later SCOPE steps
     n_face: int = 3  # CLP seeds per segmented face (N_face)

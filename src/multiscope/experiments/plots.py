@@ -3,6 +3,8 @@
 ``plot_trial`` draws, for each object, the pose error of the particles (grey at
 initialisation, then after each action) in three planes: X-Z, X-theta, Z-theta
 (cm and degrees), with the estimate as a cross and the truth at the origin.
+Given the object models, a row per object above shows the object in its E frame
+at the true pose (black) and at the estimate (green), as in Fig. 12.
 """
 
 from __future__ import annotations
@@ -21,8 +23,28 @@ def _errors(particles: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.column_stack([err[:, 0] * 100, err[:, 1] * 100, np.rad2deg(err[:, 2])])
 
 
-def plot_trial(record: dict, path: str | Path) -> Path:
-    """Write the trial picture to ``path`` (PNG) and return the path."""
+def _silhouette(ax, model, truth: np.ndarray, estimate: np.ndarray | None) -> None:
+    """The object's samples in E's x-z plane (cm): at the truth in black, at the estimate in green."""
+    from multiscope.transforms import pose2d_to_matrix, transform_points
+
+    pts = model.surface_points[:: max(1, len(model.surface_points) // 1500)]
+    for pose, colour, size in ((truth, "k", 1.5), (estimate, "tab:green", 1.0)):
+        if pose is None:
+            continue
+        p = transform_points(pose2d_to_matrix(np.asarray(pose)), pts) * 100
+        ax.scatter(p[:, 0], p[:, 2], s=size, c=colour, alpha=0.35 if colour == "k" else 0.6, linewidths=0)
+    ax.plot(0, 0, "+", color="tab:red", ms=8)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=6)
+
+
+def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Path:
+    """Write the trial picture to ``path`` (PNG) and return the path.
+
+    Args:
+        record: a trial record (:func:`multiscope.experiments.trial.run_trial`), with particles.
+        models: optional arm -> ObjectModel, for the silhouette rows.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -30,19 +52,29 @@ def plot_trial(record: dict, path: str | Path) -> Path:
 
     steps = record["steps"]
     cols = 1 + len(steps)
-    fig, axes = plt.subplots(6, cols, figsize=(2.3 * cols + 0.6, 13.5), squeeze=False)
-    limits = {"tool": (2.5, 17.0), "probe": (1.3, 11.0)}  # cm, deg (the priors, with a margin)
+    extra = 1 if models else 0
+    rows = 3 + extra
+    fig, axes = plt.subplots(2 * rows, cols, figsize=(2.3 * cols + 0.6, 2.2 * 2 * rows + 0.6), squeeze=False)
     for block, arm in enumerate(ARMS):
+        # Axis limits: the prior box (what the errors start from), widened to show every estimate.
+        prior = np.abs(np.asarray(record["initial"][arm]) - np.asarray(record["truth"][arm]))
+        worst = np.abs(np.array([np.asarray(s[arm]["estimate"]) - np.asarray(record["truth"][arm]) for s in steps]))
+        span = np.maximum(prior.max(axis=0), worst.max(axis=0) if len(worst) else 0) * 1.1
+        lim_cm, lim_deg = max(span[0], span[1]) * 100, np.rad2deg(span[2])
+        if models:
+            for c in range(cols):
+                est = None if c == 0 else steps[c - 1][arm]["estimate"]
+                _silhouette(axes[rows * block, c], models[arm], np.asarray(record["truth"][arm]), est)
+            axes[rows * block, 0].set_ylabel(f"{arm} in E\nz (cm)", fontsize=7)
         truth = np.asarray(record["truth"][arm])
         columns = [("init", np.asarray(record["initial"][arm]), None, None)]
         for s in steps:
             columns.append((s["name"], np.asarray(s[arm]["particles"]), np.asarray(s["weights"]), s[arm]))
-        lim_cm, lim_deg = limits[arm]
         for c, (title, particles, weights, summary) in enumerate(columns):
             err = _errors(particles, truth)
             size = 6 if weights is None else 4 + 60 * weights / max(weights.max(), 1e-12)
             for r, (a_name, b_name, i, j) in enumerate(PLANES):
-                ax = axes[3 * block + r, c]
+                ax = axes[rows * block + extra + r, c]
                 colour = "0.55" if c == 0 else PLANE_COLOURS[r]
                 ax.scatter(err[:, i], err[:, j], s=size, c=colour, alpha=0.5, linewidths=0)
                 ax.axhline(0, color="k", lw=0.5)
@@ -58,7 +90,7 @@ def plot_trial(record: dict, path: str | Path) -> Path:
                     ax.set_ylabel(f"{arm}\n{b_name} err ({unit_b})", fontsize=7)
                 if r == 2 or (r == 0 and block == 0):
                     ax.set_xlabel(f"{a_name} err (cm)", fontsize=7)
-            head = axes[3 * block, c]
+            head = axes[rows * block, c]
             if summary is None:
                 head.set_title(f"{arm}: prior", fontsize=8)
             else:
