@@ -43,8 +43,35 @@ def _index_list(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected action numbers like 1,2,3") from None
     if any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError("--use-actions: action numbers start at 1")
+        raise argparse.ArgumentTypeError(f"{text!r}: action numbers start at 1")
     return values
+
+
+def _add_mesh_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--units", choices=("m", "cm", "mm", "in"),
+                   help="length unit of the mesh file(s) given to --tool/--probe (default m; built-ins are in metres)")
+    p.add_argument("--scale", type=float,
+                   help="multiply the coordinates of the mesh file(s) given to --tool/--probe by S (after --units)")
+
+
+def _load_objects(specs: dict[str, str], args) -> dict:
+    """arm -> ObjectModel for built-in names or mesh files; ``--units``/``--scale`` apply to the mesh files."""
+    from multiscope.models import BUILTIN_TOOLS, load_model
+
+    mesh_units = {"units": args.units, "scale": args.scale}
+    if any(v is not None for v in mesh_units.values()) and all(s in BUILTIN_TOOLS for s in specs.values()):
+        given = ", ".join(f"--{arm} {spec}" for arm, spec in specs.items())
+        verb = "is a built-in" if len(specs) == 1 else "are built-ins"
+        raise ConfigError(f"--units/--scale are for mesh files, but {given} {verb} (already in metres)")
+    return {arm: load_model(spec) if spec in BUILTIN_TOOLS else load_model(spec, **mesh_units)
+            for arm, spec in specs.items()}
+
+
+def _write_json(path: Path, record: dict) -> None:
+    try:
+        Path(path).write_text(json.dumps(record, indent=1))
+    except OSError as exc:
+        raise MultiscopeError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
 
 def _config(args) -> EstimatorConfig:
@@ -87,14 +114,12 @@ def cmd_trial(args) -> int:
     print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {args.seed}, noise {100 * args.noise:g}%, "
           f"losses {config.losses.letters()}", flush=True)
     print(f"{'action':<8} {'':<18} {'tool cm':>7} {'tool deg':>8} {'probe cm':>9} {'probe deg':>8} {'time s':>7}")
-    state = {"n": None}
+    n_total = len(spec.use_actions) if spec.use_actions else (spec.actions if isinstance(spec.actions, int) else 5)
 
     def on_action(i: int, step: dict) -> None:
-        _print_step(step, state["n"] or len(spec.use_actions or []) or 5)
+        _print_step(step, n_total)
 
-    from multiscope.models import load_model
-
-    models = {"tool": load_model(args.tool), "probe": load_model(args.probe)}
+    models = _load_objects({"tool": args.tool, "probe": args.probe}, args)
     record = run_trial(spec, config, models=models, on_action=on_action)
     truth = record["truth"]
     print("truth  tool  [x, z, θ] = "
@@ -106,7 +131,7 @@ def cmd_trial(args) -> int:
           f"({record['runtime_s']:.1f} s: simulate {record['timing_s']['simulate']:.1f} s, "
           f"estimate {record['timing_s']['estimate']:.1f} s)")
     if args.json:
-        Path(args.json).write_text(json.dumps(record, indent=1))
+        _write_json(args.json, record)
         print(f"wrote {args.json}")
     if args.picture:
         from multiscope.experiments.plots import plot_trial
@@ -123,13 +148,16 @@ def cmd_estimate(args) -> int:
 
     episode = load_episode(args.episode)
     config = _config(args)
-    models = {}
+    overrides = {arm: getattr(args, arm) for arm in ARMS if getattr(args, arm)}
+    if (args.units is not None or args.scale is not None) and not overrides:
+        raise ConfigError("--units/--scale apply to a mesh file given with --tool/--probe; "
+                          f"{args.episode} records its own meshes' scale")
+    models = _load_objects(overrides, args) if overrides else {}
     for arm in ARMS:
         ref = episode.objects[arm]
-        override = getattr(args, arm)
-        if override:
-            models[arm] = load_model(override)
-        elif ref.mesh:
+        if arm in models:
+            continue
+        if ref.mesh:
             mesh_path = Path(ref.mesh)
             if not mesh_path.is_absolute():
                 mesh_path = Path(args.episode).parent / mesh_path
@@ -148,7 +176,7 @@ def cmd_estimate(args) -> int:
                                     source=str(args.episode))
     record = estimate_to_dict(estimates, config, args.use_actions)
     record["episode"] = str(args.episode)
-    Path(args.out).write_text(json.dumps(record, indent=1))
+    _write_json(args.out, record)
     print(f"wrote {args.out}")
     return 0
 
@@ -163,27 +191,54 @@ def cmd_evaluate(args) -> int:
         raise MultiscopeError(f"{args.result}: no such result file") from None
     except json.JSONDecodeError as exc:
         raise MultiscopeError(f"{args.result}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    if result.get("format") != "multiscope.estimate" or "steps" not in result:
-        raise MultiscopeError(f"{args.result}: format: expected a multiscope.estimate result")
+    if not isinstance(result, dict) or result.get("format") != "multiscope.estimate" \
+            or not isinstance(result.get("steps"), list):
+        raise MultiscopeError(f"{args.result}: format: expected a multiscope.estimate result "
+                              "(from `multiscope estimate`)")
     truth = load_truth(args.truth)
     rows = []
-    print(f"{'action':<7} {'tool cm':>8} {'tool deg':>9} {'probe cm':>9} {'probe deg':>9}")
-    for step in result["steps"]:
-        row = {"action": step["action"]}
+    for i, step in enumerate(result["steps"]):
+        row = {"action": _result_action(step, f"{args.result}: steps[{i}]")}
         for arm in ARMS:
-            trans, rot = pose_errors(np.asarray(step[arm]["estimate"]), np.asarray(truth.poses[arm]))
+            estimate = _result_pose(step, arm, f"{args.result}: steps[{i}].{arm}.estimate")
+            trans, rot = pose_errors(estimate, np.asarray(truth.poses[arm]))
             row[arm] = {"trans_err_cm": trans, "rot_err_deg": rot}
         rows.append(row)
+    print(f"{'action':<7} {'tool cm':>8} {'tool deg':>9} {'probe cm':>9} {'probe deg':>9}")
+    for row in rows:
         print(f"{row['action'] + 1:<7} {row['tool']['trans_err_cm']:8.2f} {row['tool']['rot_err_deg']:+9.2f} "
               f"{row['probe']['trans_err_cm']:9.2f} {row['probe']['rot_err_deg']:+9.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"steps": rows, "final": rows[-1] if rows else None}, indent=1))
+        _write_json(args.json, {"steps": rows, "final": rows[-1] if rows else None})
     return 0
+
+
+def _result_action(step, where: str) -> int:
+    action = step.get("action") if isinstance(step, dict) else None
+    if isinstance(action, bool) or not isinstance(action, int) or action < 0:
+        raise MultiscopeError(f"{where}.action: expected an action index >= 0, got {action!r}")
+    return action
+
+
+def _result_pose(step: dict, arm: str, where: str) -> np.ndarray:
+    """A step's ``[x, z, theta]`` estimate (m, m, rad) for ``arm``, checked."""
+    entry = step.get(arm)
+    value = entry.get("estimate") if isinstance(entry, dict) else None
+    try:
+        pose = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        pose = None
+    if pose is None or pose.shape != (3,) or not np.isfinite(pose).all():
+        raise MultiscopeError(f"{where}: expected three finite numbers [x, z, theta], got {json.dumps(value)[:40]}")
+    return pose
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("trial", help="simulate a poking episode, estimate both poses, print the errors",
-                              description="Simulate, estimate and evaluate one MultiSCOPE trial.")
+                              description="Simulate, estimate and evaluate one MultiSCOPE trial. --tool and --probe "
+                              "take a built-in name or a mesh file (STL/OBJ/PLY, origin at the grasp point, y the "
+                              "closing direction); give a mesh's length unit with --units, e.g. "
+                              "`multiscope trial --tool my_tool.stl --units mm --actions 5 --seed 1`.")
     p.add_argument("--tool", default="wrench", help="built-in tool name or mesh file (default: wrench)")
     p.add_argument("--probe", default="probe", help="built-in probe name or mesh file (default: probe)")
     p.add_argument("--seed", type=int, default=0, help="seed for the simulation and the estimator (default 0)")
@@ -194,6 +249,7 @@ def register(subparsers) -> None:
     p.add_argument("--noise", type=float, default=0.0, help="wrench noise as a fraction of |F| and |T| (e.g. 0.05)")
     p.add_argument("--json", type=Path, help="write the trial record here")
     p.add_argument("--picture", type=Path, help="write the error picture (PNG) here")
+    _add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_trial)
 
@@ -205,6 +261,7 @@ def register(subparsers) -> None:
     p.add_argument("--probe", help="override the episode's probe model (name or mesh)")
     p.add_argument("--seed", type=int, default=0, help="estimator seed (default 0)")
     p.add_argument("--use-actions", type=_index_list, help="use only these actions, e.g. 1,3,5")
+    _add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_estimate)
 

@@ -52,9 +52,13 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
     Args:
         episode: observations only (never truth).
         models: arm -> ObjectModel of the object it holds.
-        actions: indices of the episode's actions to use, in order (default: all).
+        actions: 0-based indices of the episode's actions to use, in order (default: all).
         prior: arm -> PoseBox (default :data:`multiscope.prior.DEFAULT_PRIOR`).
         on_action: called with ``(index, estimate)`` as each action finishes.
+        source: names the episode in error messages (its file, usually).
+
+    Raises:
+        ConfigError: ``actions`` empty or out of range for the episode.
     """
     config = (config or EstimatorConfig()).validate()
     prior = prior or DEFAULT_PRIOR

@@ -72,7 +72,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         if on_action is not None:
             on_action(i, step)
 
-    estimates, estimator = estimate_episode(episode, models, config, actions=used, on_action=record)
+    estimates, estimator = estimate_episode(episode, models, config, actions=used, on_action=record,
+                                            source=f"simulated {models['tool'].name} episode")
     t_est = time.perf_counter()
     initial = {arm: estimator.initial_poses[arm].tolist() for arm in ARMS}
     final = {arm: {k: steps[-1][arm][k] for k in ("estimate", "spread", "trans_err_cm", "rot_err_deg")} for arm in ARMS}
