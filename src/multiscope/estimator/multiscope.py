@@ -281,24 +281,33 @@ class MultiScope:
         c = self.config
         n = c.n_opp
         n_elite = max(1, int(round(c.elite_fraction * n)))
-        poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
+        poses = {arm: np.zeros((0, 3)) for arm in ARMS}
+        if c.n_opp_search <= n:
+            poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
         memory: list[dict] = []  # one entry per finished action: lines of action, contact cloud, active flag
         carried_contacts: dict[str, np.ndarray] | None = None
         score_c_last: float | None = None
-        self.initial_poses = {arm: p.copy() for arm, p in poses.items()}
+        n_fresh = max(0, c.n_opp_search - n)
         results = []
         for a, obs in enumerate(observations):
             t_action = time.perf_counter()
             self.timers = {}
             error_min = {arm: np.inf for arm in ARMS}
-            clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, n, c, self.rng) for arm in ARMS}
+            # Each action's first step also scores fresh draws from the prior, so a mode
+            # the population lost (or never found) can come back if it fits all the
+            # measurements so far; resampling returns the population to n_opp.
+            if n_fresh:
+                poses = {arm: np.concatenate([poses[arm], self.sample_prior(arm, n_fresh)]) for arm in ARMS}
+            if a == 0:
+                self.initial_poses = {arm: p.copy() for arm, p in poses.items()}
+            clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, len(poses[arm]), c, self.rng) for arm in ARMS}
             gain, dropped = 1.0, False
             for i in range(c.scope_steps):
                 ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
                 t0 = time.perf_counter()
                 if i == 0:
                     score = ev.score_c
-                    aligned = ev.pair_t == ev.pair_p
+                    aligned = (ev.pair_t == ev.pair_p) & (ev.pair_t < n)  # the pairs carried in
                     if a > 0 and carried_contacts is not None:
                         s_aligned = ev.score_c[aligned]
                         order = ev.pair_t[aligned]
