@@ -105,3 +105,34 @@ def test_line_entry_point_is_the_first_surface_crossing_along_the_force():
     assert np.allclose(entry[0], transform_points(T, contact_O[None])[0], atol=2e-4)
     assert angle[0] == pytest.approx(0.0, abs=1e-6)
     assert angle[1] == pytest.approx(0.2, abs=1e-6)  # the face is turned by 0.2 rad against the force
+
+
+def test_inflated_entry_lands_on_the_surface_for_a_line_that_passes_beside_a_thin_tip():
+    sdf = BoxSDF([0.001, 0.001, 0.05])  # a 2 mm square rod: its end face is the tip at z = 0.05
+    # A force along -z whose measured line passes 2.5 mm beside the rod's axis.
+    r0, d = np.array([0.0025, 0.0, 0.0]), np.array([0.0, 0.0, -1.0])
+    pose = pose2d_to_matrix(np.zeros((1, 3)))
+    _, _, hit = L.line_entry_points(r0, d, pose, sdf, np.zeros(3), radius=0.06)
+    assert not hit[0]  # the bare line misses the rod
+    entry, _, hit = L.line_entry_points(r0, d, pose, sdf, np.zeros(3), radius=0.06, inflate=0.004)
+    assert hit[0]
+    assert abs(sdf(entry)[0][0]) < 2e-4  # projected back onto the real surface
+    assert entry[0, 2] > 0.045  # at the tip end, not down the side
+
+
+def test_noise_widens_the_scales_by_what_it_does_to_the_line_of_action():
+    from multiscope.estimator.config import EstimatorConfig
+    from multiscope.estimator.multiscope import ActionObservation, action_scales
+
+    config = EstimatorConfig()
+    wrench = np.array([0.0, 0.0, -3.0, 0.0, 0.0, 0.0])
+    eye = {"tool": np.eye(4), "probe": np.eye(4)}
+    quiet = ActionObservation(eye, {"tool": wrench, "probe": -wrench}, {"tool": np.eye(6), "probe": np.eye(6)})
+    noisy = ActionObservation(eye, quiet.wrench, quiet.whitening, sensor_sigma={"tool": (0.15, 0.0015), "probe": (0.15, 0.0015)})
+    reach = {"tool": 0.1, "probe": 0.1}
+    s0, s1 = action_scales(quiet, config, reach), action_scales(noisy, config, reach)
+    assert s0.contact == config.scale_contact and s0.force == config.scale_force
+    # sqrt(0.0015^2 + (0.1 * 0.15)^2) / 3 = 5.02 mm per arm, in quadrature with the 2 mm base.
+    expected = np.sqrt(config.scale_contact**2 + 2 * (0.0015**2 + 0.015**2) / 9.0)
+    assert s1.contact == pytest.approx(expected, rel=1e-9)
+    assert s1.friction["tool"] == pytest.approx(np.hypot(np.deg2rad(config.friction_angle_sigma_deg), 0.05))

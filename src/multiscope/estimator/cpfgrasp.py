@@ -85,9 +85,18 @@ def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.minimum(flat.reshape(n, c) - rows * c, c - 1)
 
 
+_CONFIGURED = object()
+
+
 def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
-               whitening: np.ndarray, config: EstimatorConfig) -> ClpState:
-    """Evaluate the measurement model at the CLPs ``idx`` ``(n, C)`` under poses ``E_T_O`` ``(n, 4, 4)``."""
+               whitening: np.ndarray, config: EstimatorConfig, friction_sigma=_CONFIGURED) -> ClpState:
+    """Evaluate the measurement model at the CLPs ``idx`` ``(n, C)`` under poses ``E_T_O`` ``(n, 4, 4)``.
+
+    ``friction_sigma`` (rad, or None for the flat cone) overrides the configured
+    friction-angle prior, e.g. widened by the sensor noise.
+    """
+    if friction_sigma is _CONFIGURED:
+        friction_sigma = None if config.friction_angle_sigma_deg is None else np.deg2rad(config.friction_angle_sigma_deg)
     n, c = idx.shape
     points_E = transform_points(E_T_O, geometry.points_O[idx])
     inward_E = -rotate_vectors(E_T_O, geometry.normals_O[idx])
@@ -95,12 +104,12 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
     solution = solve_contact_wrench(points_E.reshape(-1, 3), generators, wrench_E, whitening)
     loss = solution.loss.reshape(n, c)
     forces_E = solution.force.reshape(n, c, 3)
-    if config.friction_angle_sigma_deg is not None:
+    if friction_sigma is not None:
         norm = np.linalg.norm(forces_E, axis=-1)
         cos = np.einsum("ncj,ncj->nc", forces_E, inward_E) / np.maximum(norm, 1e-12)
         angle = np.arccos(np.clip(cos, -1.0, 1.0))
         angle = np.where(norm > 1e-9, angle, 0.0)
-        loss = loss + 0.5 * (angle / np.deg2rad(config.friction_angle_sigma_deg)) ** 2
+        loss = loss + 0.5 * (angle / friction_sigma) ** 2
     scores = log_normalize(-config.kappa * loss, axis=1)
     # |Gamma_i - Gamma_EE| in whitened units is sqrt(2 * residual loss); with the
     # friction-angle prior on, its penalty counts too, so a pose whose normals only
@@ -110,7 +119,8 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
 
 
 def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
-             whitening: np.ndarray, config: EstimatorConfig, rng: np.random.Generator, steps: int) -> ClpState:
+             whitening: np.ndarray, config: EstimatorConfig, rng: np.random.Generator, steps: int,
+             friction_sigma=_CONFIGURED) -> ClpState:
     """Run ``steps`` CPFGrasp iterations for all OPPs at once.
 
     Each iteration weights the CLPs by the measurement model, resamples each OPP's
@@ -127,7 +137,7 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
         wrench_E: ``(6,)`` measured external wrench ``[F; T]`` at E, in E.
         whitening: ``(6, 6)`` ``Sigma_m^{-1/2}``.
     """
-    state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config)
+    state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config, friction_sigma)
     for _ in range(steps - 1):
         cols = resample_rows(state.scores, rng)
         idx = np.take_along_axis(state.idx, cols, axis=1)
@@ -136,7 +146,7 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
         near = geometry.neighbors[idx, rng.integers(0, k, size=idx.shape)]
         jump = geometry.random_on_same_face(idx, rng)
         idx = np.where(u < 0.4, idx, np.where(u < 0.8, near, jump))
-        state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config)
+        state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config, friction_sigma)
     return state
 
 

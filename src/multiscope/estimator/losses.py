@@ -99,7 +99,7 @@ def line_of_action(wrench_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf: SignedDistance,
                       center_O: np.ndarray, radius: float, n_samples: int = 128,
-                      normal_at=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      normal_at=None, inflate: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a line of action first enters the object, for every pose at once.
 
     Walking along ``+d`` (the force pushes into the object) from outside the
@@ -112,6 +112,8 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
         center_O, radius: a sphere in O that bounds the object.
         normal_at: optional ``points_O (n, 3) -> outward unit normals (n, 3)``; by
             default the SDF's gradient (which a grid smooths at sharp edges and tips).
+        inflate: grow the object by this much (m) first: the entry into ``SDF < inflate``,
+            then projected back onto the surface along the SDF's gradient.
     Returns:
         ``(points_E (n, 3), angle (n,), hit (n,))``: the entry point, the angle (rad)
         between ``-d`` and the outward surface normal there, and whether the line
@@ -121,6 +123,7 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
     center_E = transform_points(E_T_O, center_O[None, None, :])[:, 0]
     rel = center_E - r0_E
     u_c = rel @ d_E
+    radius = radius + inflate
     miss2 = np.einsum("nj,nj->n", rel, rel) - u_c**2
     half = np.sqrt(np.maximum(radius**2 - miss2, 0.0))
     steps = np.linspace(-1.0, 1.0, n_samples)
@@ -129,7 +132,7 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
     O_T_E = invert(E_T_O)
     points_O = transform_points(O_T_E, points_E)
     dist, _ = sdf(points_O.reshape(-1, 3))
-    dist = dist.reshape(n, n_samples)
+    dist = dist.reshape(n, n_samples) - inflate
     crossing = (dist[:, :-1] >= 0) & (dist[:, 1:] < 0)
     hit = crossing.any(axis=1) & (miss2 < radius**2)
     k = np.argmax(crossing, axis=1)
@@ -139,6 +142,11 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
     u_star = u[rows, k] + frac * (u[rows, k + 1] - u[rows, k])
     entry_E = r0_E + u_star[:, None] * d_E
     entry_O = transform_points(O_T_E, entry_E[:, None, :])[:, 0]
+    if inflate > 0:
+        # Back from the grown object onto the real surface (one projection step along the SDF).
+        d_entry, g_entry = sdf(np.nan_to_num(entry_O))
+        entry_O = entry_O - d_entry[:, None] * g_entry
+        entry_E = transform_points(E_T_O, entry_O[:, None, :])[:, 0]
     grad_O = sdf(entry_O)[1] if normal_at is None else normal_at(np.nan_to_num(entry_O))
     d_O = np.einsum("nji,j->ni", E_T_O[:, :3, :3], d_E)  # R^T d per pose
     cos = -np.einsum("nj,nj->n", d_O, grad_O) / np.maximum(np.linalg.norm(grad_O, axis=1), 1e-12)

@@ -45,11 +45,61 @@ ARMS = ("tool", "probe")
 
 @dataclass(frozen=True)
 class ActionObservation:
-    """What one action gives the estimator, per arm: ``W_T_E`` ``(4, 4)``, wrench ``(6,)`` in E, whitening ``(6, 6)``."""
+    """What one action gives the estimator, per arm: ``W_T_E`` ``(4, 4)``, wrench ``(6,)`` in E, whitening ``(6, 6)``.
+
+    ``sensor_sigma`` (arm -> ``(sigma_F, sigma_T)``, N and N*m) is set when the
+    episode states its sensor noise; the pair losses then widen their scales by
+    what that noise does to a contact point and a force direction.
+    """
 
     W_T_E: dict[str, np.ndarray]
     wrench: dict[str, np.ndarray]
     whitening: dict[str, np.ndarray]
+    sensor_sigma: dict[str, tuple[float, float]] | None = None
+
+
+@dataclass(frozen=True)
+class _Scales:
+    """Per-action loss scales: the configured ones, widened by the stated sensor noise."""
+
+    contact: float  # m
+    force: float  # N
+    friction: dict[str, float | None]  # arm -> rad (None: the flat cone)
+    line_offset: dict[str, float]  # arm -> m, how far the noise moves the line of action sideways (at reach)
+    torque_term: dict[str, float]  # arm -> m, sigma_T / |f|
+    force_term: dict[str, float]  # arm -> rad, sigma_F / |f| (times the lever gives metres)
+
+    def contact_scale(self, lever: dict[str, np.ndarray], base: float) -> np.ndarray:
+        """``(n_t, n_p)`` contact scale with the noise evaluated at each pose's own lever ``|r|`` (m)."""
+        var = {arm: self.torque_term[arm] ** 2 + (lever[arm] * self.force_term[arm]) ** 2 for arm in ARMS}
+        return np.sqrt(base**2 + var["tool"][:, None] + var["probe"][None, :])
+
+
+def action_scales(obs: ActionObservation, config: EstimatorConfig, reach: dict[str, float]) -> _Scales:
+    """How far sensor noise moves a contact point (m) and a force direction (rad), added in quadrature.
+
+    For a point force ``f`` at ``r`` (in E) the measured line of action passes the
+    true contact at about ``sqrt(sigma_T^2 + (|r| sigma_F)^2) / |f|`` and turns by
+    ``sigma_F / |f|``. ``|r|`` is not known before the contact is, so ``reach``
+    (arm -> m, the farthest the object reaches from E) bounds it.
+    """
+    base_friction = None if config.friction_angle_sigma_deg is None else np.deg2rad(config.friction_angle_sigma_deg)
+    if not obs.sensor_sigma:
+        zeros = {arm: 0.0 for arm in ARMS}
+        return _Scales(config.scale_contact, config.scale_force, {arm: base_friction for arm in ARMS},
+                       zeros, zeros, zeros)
+    contact2, force2, friction, offset = config.scale_contact**2, config.scale_force**2, {}, {}
+    torque_term, force_term = {}, {}
+    for arm in ARMS:
+        sigma_f, sigma_t = obs.sensor_sigma[arm]
+        f = max(float(np.linalg.norm(obs.wrench[arm][:3])), 1e-9)
+        lever = reach[arm]
+        offset[arm] = float(np.sqrt(sigma_t**2 + (lever * sigma_f) ** 2) / f)
+        torque_term[arm], force_term[arm] = sigma_t / f, sigma_f / f
+        contact2 += offset[arm] ** 2
+        force2 += 3 * sigma_f**2
+        friction[arm] = None if base_friction is None else float(np.hypot(base_friction, sigma_f / f))
+    return _Scales(float(np.sqrt(contact2)), float(np.sqrt(force2)), friction, offset, torque_term, force_term)
 
 
 @dataclass
@@ -121,6 +171,9 @@ class MultiScope:
         self.objects = objects
         self.config = config.validate()
         self.rng = np.random.default_rng(config.seed)
+        # How far each object reaches from E over the prior (m), for the noise scales.
+        self.reach = {arm: float(np.linalg.norm(obj.geometry.points_O, axis=1).max() + np.hypot(*obj.prior.half_widths[:2]))
+                      for arm, obj in objects.items()}
         self.timers: dict[str, float] = {}
 
     # ------------------------------------------------------------------ stages
@@ -167,12 +220,14 @@ class MultiScope:
                   cpf_steps: int, memory_entries: list[dict], error_min: dict[str, float]) -> _Evaluation:
         c = self.config
         n = poses["tool"].shape[0]
+        scales = action_scales(obs, c, self.reach)
         t0 = time.perf_counter()
         states, tops, eps, mem, valid, contact_E = {}, {}, {}, {}, {}, {}
         for arm in ARMS:
             geo = self.objects[arm].geometry
             E_T_O = pose2d_to_matrix(poses[arm])
-            state = cpf.cpfgrasp(geo, E_T_O, clp_idx[arm], obs.wrench[arm], obs.whitening[arm], c, self.rng, cpf_steps)
+            state = cpf.cpfgrasp(geo, E_T_O, clp_idx[arm], obs.wrench[arm], obs.whitening[arm], c, self.rng, cpf_steps,
+                                 friction_sigma=scales.friction[arm])
             states[arm] = state
             pts_E, f_E, s = cpf.top_clps(state, c.top_k_clp)
             W_T_E = obs.W_T_E[arm]
@@ -194,9 +249,10 @@ class MultiScope:
         # Cheap losses for every tool x probe combination.
         cheap = np.zeros((n, n))
         if c.losses.contact:
-            cheap += L.pairwise_contact_loss(tops["tool"][0], tops["tool"][2], tops["probe"][0], tops["probe"][2]) / c.scale_contact
+            cheap += L.pairwise_contact_loss(tops["tool"][0], tops["tool"][2], tops["probe"][0], tops["probe"][2]) / scales.contact_scale(
+                {arm: np.linalg.norm(contact_E[arm], axis=1) for arm in ARMS}, c.scale_contact)
         if c.losses.force:
-            cheap += L.pairwise_force_loss(tops["tool"][1], tops["tool"][2], tops["probe"][1], tops["probe"][2]) / c.scale_force
+            cheap += L.pairwise_force_loss(tops["tool"][1], tops["tool"][2], tops["probe"][1], tops["probe"][2]) / scales.force
         if c.losses.wrench:
             lw_t = L.wrench_loss(eps["tool"], error_min["tool"]) / c.scale_wrench
             lw_p = L.wrench_loss(eps["probe"], error_min["probe"]) / c.scale_wrench
@@ -233,24 +289,31 @@ class MultiScope:
         c = self.config
         n = poses["tool"].shape[0]
         total = np.zeros((n, n))
-        sigma = np.deg2rad(c.friction_angle_sigma_deg) if c.friction_angle_sigma_deg is not None else None
         cone = np.arctan(c.mu)
         for entry in entries:
-            points_W, own = {}, {}
+            points_W, own, levers = {}, {}, {}
+            scales = entry["scales"]
             for arm in ARMS:
+                sigma = scales.friction[arm]
                 geo = self.objects[arm].geometry
                 r0, d = entry["lines"][arm]
+                # A noisy line is known only to within its sideways offset: it must enter
+                # the object grown by twice that (a thin probe tip would be missed otherwise).
                 pts_E, angle, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses[arm]), geo.sdf,
-                                                        geo.center_O, geo.radius, normal_at=geo.normal_at)
+                                                        geo.center_O, geo.radius, normal_at=geo.normal_at,
+                                                        inflate=2.0 * scales.line_offset[arm])
                 if sigma is not None:
                     cost = 0.5 * (np.nan_to_num(angle) / sigma) ** 2
                 else:
                     cost = np.where(np.nan_to_num(angle) > cone, c.line_miss_penalty, 0.0)
-                own[arm] = np.where(hit, cost, c.line_miss_penalty)
+                # Capped: one line that no pose explains (an outlier) costs no more than a miss.
+                own[arm] = np.where(hit, np.minimum(cost, c.line_miss_penalty), c.line_miss_penalty)
                 points_W[arm] = np.where(hit[:, None], transform_points(entry["W_T_E"][arm], pts_E[:, None, :])[:, 0], 0.0)
-            gap = np.linalg.norm(points_W["tool"][:, None, :] - points_W["probe"][None, :, :], axis=-1) / c.scale_contact
+                levers[arm] = np.where(hit, np.linalg.norm(np.nan_to_num(pts_E), axis=1), 0.0)
+            gap = np.linalg.norm(points_W["tool"][:, None, :] - points_W["probe"][None, :, :], axis=-1)
+            gap = gap / scales.contact_scale(levers, c.scale_contact)
             both_hit = np.isfinite(own["tool"])[:, None]  # misses already carry their penalty
-            total += np.where(both_hit, gap, 0.0) + own["tool"][:, None] + own["probe"][None, :]
+            total += np.minimum(np.where(both_hit, gap, 0.0), c.line_miss_penalty) + own["tool"][:, None] + own["probe"][None, :]
         return total
 
     def _penetration(self, obs: ActionObservation, poses: dict[str, np.ndarray], contact_E: dict[str, np.ndarray],
@@ -332,7 +395,7 @@ class MultiScope:
             finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
             score_c_last = float(np.mean(finite)) if len(finite) else None
             poses = new_poses
-            memory.append({"action": a, "active": True, "W_T_E": obs.W_T_E,
+            memory.append({"action": a, "active": True, "W_T_E": obs.W_T_E, "scales": action_scales(obs, c, self.reach),
                            "lines": {arm: L.line_of_action(obs.wrench[arm]) for arm in ARMS}})
             results.append(estimate)
             if on_action is not None:

@@ -38,13 +38,20 @@ def observations_from_episode(episode: Episode, config: EstimatorConfig, robot: 
     fallback = default_whitening(config)
     out = []
     for a in chosen:
-        whitening = {}
+        whitening, sigma = {}, {}
         for arm in ARMS:
             cov = episode.sensor_covariance.get(arm) if episode.sensor_covariance else None
-            whitening[arm] = fallback if cov is None else whitening_from_covariance(np.asarray(cov[a], dtype=float))
+            if cov is None:
+                whitening[arm] = fallback
+            else:
+                cov_a = np.asarray(cov[a], dtype=float)
+                whitening[arm] = whitening_from_covariance(cov_a)
+                diag = np.diag(cov_a)
+                sigma[arm] = (float(np.sqrt(diag[:3].mean())), float(np.sqrt(diag[3:].mean())))
         out.append(ActionObservation(
             W_T_E={arm: W_T_E[arm][a] for arm in ARMS},
             wrench={arm: np.asarray(episode.wrenches[arm][a], dtype=float) for arm in ARMS},
             whitening=whitening,
+            sensor_sigma=sigma if len(sigma) == len(ARMS) else None,
         ))
     return out
