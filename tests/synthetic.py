@@ -18,9 +18,12 @@ class BoxSDF:
         q = np.abs(d) - self.half
         outside = np.linalg.norm(np.maximum(q, 0), axis=1)
         inside = np.minimum(q.max(axis=1), 0)
+        # Exact gradient: outside, along the offset from the nearest box point; inside, along the nearest face's normal.
         grad = np.zeros_like(d)
         k = np.argmax(q, axis=1)
         grad[np.arange(len(d)), k] = np.sign(d[np.arange(len(d)), k])
+        out = outside > 0
+        grad[out] = np.maximum(q[out], 0) * np.sign(d[out]) / outside[out, None]
         return outside + inside, grad
 
 
