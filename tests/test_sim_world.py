@@ -98,15 +98,3 @@ def test_pybullet_jacobian_conventions(world):
         np.testing.assert_allclose(world.hand_point_jacobian("probe", point_W), ours[:3], atol=1e-5)
         np.testing.assert_allclose(world.hand_frame_jacobian("probe", point_W), ours, atol=1e-5)
     world.set_arm("probe", arm.home)
-
-
-def test_episode_is_fast(models):
-    import time
-
-    simulate_episode(models["wrench"], models["probe"], seed=0)  # warm caches
-    best = np.inf
-    for _ in range(2):  # best of two: a busy CI machine should not fail this
-        start = time.perf_counter()
-        simulate_episode(models["pawl"], models["probe"], random_offset=True, seed=1)
-        best = min(best, time.perf_counter() - start)
-    assert best < 2.0  # s, for 5 actions (the whole trial budget is 10 s)

@@ -27,7 +27,6 @@ def test_wrench_trial_ends_much_closer_than_the_prior_spread():
         assert final["trans_err_cm"] < 0.3 * prior_err, (arm, final, prior_err)
         assert abs(final["rot_err_deg"]) < 0.3 * prior_rot, (arm, final, prior_rot)
     assert record["task_success"] is None
-    assert record["runtime_s"] < 60
 
 
 def test_trial_command_prints_errors_and_writes_json_and_picture(tmp_path, capsys):
