@@ -9,32 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscope.cli.args import action_count, pose_triple
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
 
 ARMS = ("tool", "probe")
-
-
-def _triple(text: str) -> tuple[float, float, float]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected x,z,theta (m, m, rad)") from None
-    if len(values) != 3 or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected three finite numbers x,z,theta (m, m, rad)")
-    return values
-
-
-def _actions(text: str) -> str | int:
-    if text == "named":
-        return text
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected 'named' or a number of random actions") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError("--actions: expected at least 1")
-    return n
 
 
 def _index_list(text: str) -> list[int]:
@@ -242,9 +221,9 @@ def register(subparsers) -> None:
     p.add_argument("--tool", default="wrench", help="built-in tool name or mesh file (default: wrench)")
     p.add_argument("--probe", default="probe", help="built-in probe name or mesh file (default: probe)")
     p.add_argument("--seed", type=int, default=0, help="seed for the simulation and the estimator (default 0)")
-    p.add_argument("--offset", type=_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad)")
+    p.add_argument("--offset", type=pose_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad)")
     p.add_argument("--random-offset", action="store_true", help="draw both true offsets from the whole prior")
-    p.add_argument("--actions", type=_actions, default="named", help="'named' (the tool's 5) or N random actions")
+    p.add_argument("--actions", type=action_count, default="named", help="'named' (the tool's 5) or N random actions")
     p.add_argument("--use-actions", type=_index_list, help="give the estimator only these actions, e.g. 1 or 1,3,5")
     p.add_argument("--noise", type=float, default=0.0, help="wrench noise as a fraction of |F| and |T| (e.g. 0.05)")
     p.add_argument("--json", type=Path, help="write the trial record here")

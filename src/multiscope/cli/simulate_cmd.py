@@ -14,31 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscope.cli.args import action_count, pose_triple
 from multiscope.errors import ConfigError
 
 ARMS = ("tool", "probe")
-
-
-def _triple(text: str) -> tuple[float, float, float]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected x,z,theta (m, m, rad), got {text!r}") from None
-    if len(values) != 3 or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers x,z,theta (m, m, rad), got {text!r}")
-    return values
-
-
-def _actions(text: str):
-    if text == "named":
-        return "named"
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'named' or a number of random actions, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1 action, got {n}")
-    return n
 
 
 def cmd_simulate(args) -> int:
@@ -123,11 +102,11 @@ def register(subparsers) -> None:
     )
     p.add_argument("--tool", default="wrench", help="built-in tool (wrench, hex_key, pawl, gear) or a mesh file")
     p.add_argument("--probe", default="probe", help="built-in probe or a mesh file (default: probe)")
-    p.add_argument("--offset", type=_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad); default 0")
-    p.add_argument("--probe-offset", type=_triple, help="the probe's true in-hand offset x,z,theta (m, m, rad)")
+    p.add_argument("--offset", type=pose_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad); default 0")
+    p.add_argument("--probe-offset", type=pose_triple, help="the probe's true in-hand offset x,z,theta (m, m, rad)")
     p.add_argument("--random-offset", action="store_true",
                    help="draw the offsets not given from the whole prior (valid grasps only)")
-    p.add_argument("--actions", type=_actions, default="named",
+    p.add_argument("--actions", type=action_count, default="named",
                    help="'named' (the tool's 5 named pokes, default) or N seeded random reachable pokes")
     p.add_argument("--noise", type=float, default=0.0,
                    help="wrench noise: sigma = this fraction of |F| and of |T| per action (e.g. 0.05)")
