@@ -38,7 +38,11 @@ def main() -> None:
     records = run_trials(specs, args.out, lambda spec: EstimatorConfig(seed=spec.seed, losses=losses))
     summary = summarize_trials(records)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
-    paper = paper_row("table3_tools", TOOL_ROWS.get(args.tool, "")) if args.noise == 0 and args.losses == "full" else None
+    paper = None
+    if args.losses == "full" and args.noise == 0:
+        paper = paper_row("table3_tools", TOOL_ROWS.get(args.tool, ""))
+    elif args.losses == "full" and args.tool == "wrench":
+        paper = paper_row("noise", f"{100 * args.noise:g}%")  # the paper's 5% and 8% rows
     offsets = "zero offsets (the paper's set-up)" if args.zero_offset else "random offsets over the whole prior"
     print()
     print(format_comparison(summary, paper, f"{args.tool}, {offsets}, noise {100 * args.noise:g}%, losses {args.losses}"))
