@@ -56,3 +56,18 @@ def test_losses_from_letters():
     assert Losses.from_letters("W").letters() == "W"
     with pytest.raises(Exception, match="letters"):
         Losses.from_letters("P+X")
+
+
+def test_configuration_file_round_trip_and_errors(tmp_path, capsys):
+    from multiscope.cli import main
+    from multiscope.estimator.config import load_config
+
+    out = tmp_path / "c.yaml"
+    assert main(["config", "--out", str(out)]) == 0
+    assert load_config(out) == EstimatorConfig()
+    out.write_text(out.read_text().replace("n_opp: 40", "n_opp: 12"))
+    assert load_config(out).n_opp == 12
+    (tmp_path / "bad.yaml").write_text("n_opp: 12\nparticle_count: 3\n")
+    assert main(["config", "--config", str(tmp_path / "bad.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "particle_count" in err and "bad.yaml" in err and err.count("\n") == 1

@@ -212,6 +212,23 @@ def _result_pose(step: dict, arm: str, where: str) -> np.ndarray:
     return pose
 
 
+def cmd_config(args) -> int:
+    import yaml
+
+    config = load_config(args.config) if args.config else EstimatorConfig()
+    text = ("# multiscope estimator configuration (SI units); every key is documented in docs/estimator.md\n"
+            + yaml.safe_dump(config.to_dict(), sort_keys=False))
+    if args.out:
+        try:
+            Path(args.out).write_text(text)
+        except OSError as exc:
+            raise MultiscopeError(f"{args.out}: cannot write ({exc.strerror})") from None
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("trial", help="simulate a poking episode, estimate both poses, print the errors",
                               description="Simulate, estimate and evaluate one MultiSCOPE trial. --tool and --probe "
@@ -243,6 +260,13 @@ def register(subparsers) -> None:
     _add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_estimate)
+
+    p = subparsers.add_parser("config", help="print the estimator configuration (defaults, or a file's, validated)",
+                              description="Print the full estimator configuration as YAML, to edit and pass back "
+                                          "with --config.")
+    p.add_argument("--config", type=Path, help="validate and print this file's configuration instead of the defaults")
+    p.add_argument("--out", type=Path, help="write it here instead of printing it")
+    p.set_defaults(func=cmd_config)
 
     p = subparsers.add_parser("evaluate", help="compare an estimate with a truth file",
                               description="Errors of a result (from `multiscope estimate`) against truth.json.")
