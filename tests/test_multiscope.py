@@ -65,7 +65,7 @@ def test_configuration_file_round_trip_and_errors(tmp_path, capsys):
     out = tmp_path / "c.yaml"
     assert main(["config", "--out", str(out)]) == 0
     assert load_config(out) == EstimatorConfig()
-    out.write_text(out.read_text().replace("n_opp: 40", "n_opp: 12"))
+    out.write_text(out.read_text().replace("n_opp: 60", "n_opp: 12"))
     assert load_config(out).n_opp == 12
     (tmp_path / "bad.yaml").write_text("n_opp: 12\nparticle_count: 3\n")
     assert main(["config", "--config", str(tmp_path / "bad.yaml")]) == 2

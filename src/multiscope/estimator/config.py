@@ -59,7 +59,7 @@ class EstimatorConfig:
     seed: int = 0
 
     # --- particles and steps -------------------------------------------------
-    n_opp: int = 40  # object-pose particles per object (the paper's n_pp)
+    n_opp: int = 60  # object-pose particles per object (the paper's n_pp)
     n_opp_search: int = 160  # OPPs per object at each action's first step: the carried n_opp plus fresh prior draws
     n_pairs_scored: int = 256  # best cross pairs (by the cheap losses) that also get L_P
     scope_steps: int = 20  # SCOPE steps per action (N_os), as in SCOPE
