@@ -53,3 +53,15 @@ def test_trial_command_rejects_bad_input_with_exit_2(tmp_path, capsys):
     bad.write_text("n_opp: -3\n")
     assert main(["trial", "--config", str(bad)]) == 2
     assert "n_opp" in capsys.readouterr().err
+
+
+def test_a_users_tool_gets_seeded_random_pokes(tmp_path):
+    from multiscope.models import load_model
+
+    path = tmp_path / "wrench.stl"  # named like a built-in, but a user's mesh: no named set
+    load_model("pawl").mesh.export(path)
+    first = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
+    again = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
+    assert len(first["actions"]) == 2 and all(name.startswith("random") for name in first["actions"])
+    assert first["actions"] == again["actions"]
+    assert first["final"]["tool"]["estimate"] == again["final"]["tool"]["estimate"]

@@ -18,6 +18,8 @@ from multiscope.experiments.evaluate import pose_errors
 from multiscope.models import load_model
 from multiscope.models.object_model import ObjectModel
 
+DEFAULT_RANDOM_ACTIONS = 5  # pokes for a tool without a named set
+
 TRIAL_FORMAT = "multiscope.trial"
 TRIAL_VERSION = 1
 
@@ -37,6 +39,13 @@ class TrialSpec:
     noise: float = 0.0
 
 
+def has_named_actions(model: ObjectModel) -> bool:
+    """Whether the simulator has a named poke set for this (built-in) tool."""
+    from multiscope.sim.actions import NAMED_TOOLS
+
+    return model.info.get("source") == "built-in" and model.name in NAMED_TOOLS
+
+
 def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
               models: dict[str, ObjectModel] | None = None,
               on_action: Callable[[int, dict], None] | None = None) -> dict:
@@ -47,10 +56,13 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     t_start = time.perf_counter()
     models = models or {"tool": load_model(spec.tool), "probe": load_model(spec.probe)}
     t_models = time.perf_counter()
+    actions = spec.actions
+    if actions == "named" and not has_named_actions(models["tool"]):
+        actions = DEFAULT_RANDOM_ACTIONS  # a user's tool: seeded random pokes
     episode, truth = simulate_episode(
         models["tool"], models["probe"],
         tool_offset=spec.offset, probe_offset=spec.probe_offset, random_offset=spec.random_offset,
-        actions=spec.actions, noise=spec.noise, seed=spec.seed,
+        actions=actions, noise=spec.noise, seed=spec.seed,
     )
     t_sim = time.perf_counter()
     truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}

@@ -180,7 +180,7 @@ def named_actions(model: ObjectModel) -> list[ActionSpec]:
     Raises:
         ConfigError: the model has no named set (user meshes: use random actions).
     """
-    if model.name not in _RAY_BUILDERS:
+    if model.name not in _RAY_BUILDERS or model.info.get("source") != "built-in":  # a user's "wrench.stl" too
         raise ConfigError(
             f"tool {model.name!r} has no named actions (named sets: {', '.join(NAMED_TOOLS)}); "
             "ask for a number of random actions instead"
