@@ -104,7 +104,7 @@ class EstimatorConfig:
     noise_action_decay: float = 0.7  # each later action starts with a smaller noise
     probe_noise_ratio: float = 0.6  # probe noise relative to the tool's
     elite_fraction: float = 0.25  # of n_opp: best pairs kept from the previous step (preventing divergence)
-    delta_c: float = 20.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
+    delta_c: float = 4.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
     dropout_noise_gain: float = 3.0
     estimate: str = "weighted_mean"  # "weighted_mean" of the final pairs or "best" pair
 
