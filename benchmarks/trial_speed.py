@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import resource
-import time
 
 import numpy as np
 from scipy.optimize import nnls

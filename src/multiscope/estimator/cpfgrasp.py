@@ -62,12 +62,7 @@ def initial_clps(geometry: ObjectGeometry, n_opp: int, config: EstimatorConfig, 
         chosen = np.broadcast_to(np.arange(len(faces)), (n_opp, len(faces)))
     else:
         chosen = np.argsort(rng.random((n_opp, len(faces))), axis=1)[:, :n_faces_per_opp]
-    sizes = np.array([len(f) for f in faces])
-    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    flat = np.concatenate(faces)
-    face_of = np.repeat(chosen, config.n_face, axis=1)  # (n, C)
-    pick = (rng.random(face_of.shape) * sizes[face_of]).astype(np.int64)
-    return flat[offsets[face_of] + pick]
+    return geometry.random_in_faces(np.repeat(chosen, config.n_face, axis=1), rng)  # (n, C)
 
 
 def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:

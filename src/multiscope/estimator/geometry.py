@@ -29,6 +29,7 @@ class ObjectGeometry:
         sdf: the object-frame signed distance (negative inside).
         grasp_width: gripper opening at the grasp (m).
         face_of: ``(M,)`` face index of each sample (-1 for samples in no face).
+        face_flat, face_offsets, face_sizes: the faces laid end to end, for drawing samples of many faces at once.
         center_O, radius: a sphere in O that bounds the object (with a 5 mm margin).
     """
 
@@ -43,6 +44,9 @@ class ObjectGeometry:
     face_of: np.ndarray
     center_O: np.ndarray
     radius: float
+    face_flat: np.ndarray  # all faces' sample indices, face after face
+    face_offsets: np.ndarray  # (F,) where each face starts in face_flat
+    face_sizes: np.ndarray  # (F,) samples per face
 
     @classmethod
     def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
@@ -83,8 +87,15 @@ class ObjectGeometry:
         lo, hi = points.min(axis=0), points.max(axis=0)
         center = (lo + hi) / 2
         radius = float(np.linalg.norm(hi - lo) / 2 + 0.005)
+        sizes = np.array([len(f) for f in faces])
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree, face_of,
-                   center, radius)
+                   center, radius, np.concatenate(faces), offsets, sizes)
+
+    def random_in_faces(self, face: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A uniformly random sample index of each face in ``face`` (any shape)."""
+        pick = (rng.random(face.shape) * self.face_sizes[face]).astype(np.int64)
+        return self.face_flat[self.face_offsets[face] + pick]
 
     def normal_at(self, points_O: np.ndarray) -> np.ndarray:
         """The outward normal ``(n, 3)`` of the surface sample nearest each point ``(n, 3)`` (exact mesh normals)."""
@@ -93,12 +104,8 @@ class ObjectGeometry:
 
     def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""
-        sizes = np.array([len(f) for f in self.faces])
-        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        flat = np.concatenate(self.faces)
         face = self.face_of[idx]
         in_face = face >= 0
-        face = np.where(in_face, face, 0)
-        pick = flat[offsets[face] + (rng.random(idx.shape) * sizes[face]).astype(np.int64)]
+        pick = self.random_in_faces(np.where(in_face, face, 0), rng)
         anywhere = rng.integers(0, len(self.points_O), size=idx.shape)
         return np.where(in_face, pick, anywhere)

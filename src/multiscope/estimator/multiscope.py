@@ -37,7 +37,7 @@ from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.resampling import systematic_resample
 from multiscope.estimator.validity import grasp_valid
-from multiscope.prior import DEFAULT_PRIOR, PoseBox
+from multiscope.prior import PoseBox
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
 ARMS = ("tool", "probe")

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope.models import fingers
 from multiscope.models.object_model import SignedDistance
 from multiscope.transforms import invert, transform_points
 
 
 def grasp_valid(E_T_O: np.ndarray, sdf: SignedDistance, finger_points_E: np.ndarray,
-                pad_points_E: np.ndarray, tolerance: float = 0.0005, min_pad_fraction: float = 0.25) -> np.ndarray:
+                pad_points_E: np.ndarray, tolerance: float = 0.0005,
+                min_pad_fraction: float = fingers.MIN_PAD_COVERAGE) -> np.ndarray:
     """Which poses ``E_T_O`` ``(n, 4, 4)`` are physically possible grasps -> ``(n,)`` bool.
 
     Args:

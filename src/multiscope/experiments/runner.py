@@ -9,13 +9,11 @@ paper's figures from ``data/paper_results.json``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from pathlib import Path
 from typing import Callable, Iterable
 
-import numpy as np
 
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.evaluate import summarize

@@ -46,6 +46,7 @@ FINGER_TIP_Z = 0.010  # m, finger tips past E's origin
 PALM_Z = -0.045  # m, the palm's face (the hand body behind it)
 PALM_DEPTH = 0.063  # m, the hand's extent along x
 PALM_THICKNESS = 0.010  # m of palm volume sampled behind its face
+MIN_PAD_COVERAGE = 0.25  # fraction of the pad area the object must cover to be held at all
 
 
 def finger_boxes_E(width: float) -> list[Box]:

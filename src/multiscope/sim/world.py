@@ -30,6 +30,7 @@ import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from multiscope.errors import ConfigError
+from multiscope.models import fingers
 from multiscope.models.object_model import ObjectModel
 from multiscope.robot.config import RobotConfig, load_robot_config
 from multiscope.transforms import invert, pose2d_to_matrix, transform_points
@@ -42,12 +43,10 @@ FINGER_JOINTS = (9, 10)
 
 # Panda finger pad, in E (metres): 21 mm wide along x (finger mesh), taken as
 # 18 mm long along z, centred on E's origin.
-PAD_HALF_X = 0.0105
-PAD_HALF_Z = 0.009
-# The palm face (where the fingers attach, 0.0584 m out of panda_hand) in E.
-PALM_Z_E = 0.0584 - 0.1034
-#: Smallest fraction of the pad area the object's mid-plane section must cover.
-MIN_PAD_COVERAGE = 0.25
+# The palm face and the pad geometry are those of models/fingers.py, which the
+# estimator's grasp-validity check uses too: one hand, one test.
+PALM_Z_E = fingers.PALM_Z
+MIN_PAD_COVERAGE = fingers.MIN_PAD_COVERAGE
 
 TABLE_HALF_EXTENTS = (0.9, 0.45, 0.02)  # m; its top face is the world's z = 0
 
@@ -65,20 +64,14 @@ def pos_quat_to_matrix(pos, quat) -> np.ndarray:
     return T
 
 
-def pad_coverage(model: ObjectModel, pose: np.ndarray, n: int = 15) -> float:
+def pad_coverage(model: ObjectModel, pose: np.ndarray) -> float:
     """Fraction of the finger pad (in E's x-z plane, y = 0) that lies inside the object.
 
     Args:
         model: the held object.
         pose: ``(3,)`` in-hand pose ``[x, z, theta]`` (m, m, rad).
-        n: grid points per side of the pad.
     """
-    xs = np.linspace(-PAD_HALF_X, PAD_HALF_X, n)
-    zs = np.linspace(-PAD_HALF_Z, PAD_HALF_Z, n)
-    grid_E = np.stack(np.meshgrid(xs, [0.0], zs, indexing="ij"), axis=-1).reshape(-1, 3)
-    grid_O = transform_points(invert(pose2d_to_matrix(pose)), grid_E)
-    distance, _ = model.sdf(grid_O)
-    return float(np.mean(np.asarray(distance) < 0.0))
+    return float(fingers.pad_coverage(model.sdf, pose)[0])
 
 
 def grasp_problem(model: ObjectModel, pose: np.ndarray) -> str | None:
