@@ -60,7 +60,9 @@ class EstimatorConfig:
 
     # --- particles and steps -------------------------------------------------
     n_opp: int = 60  # object-pose particles per object (the paper's n_pp)
-    n_opp_search: int = 160  # OPPs per object at each action's first step: the carried n_opp plus fresh prior draws
+    # Each action's first step adds n_opp_search - n_opp fresh prior draws to the carried
+    # n_opp (so the first action starts from those 100 draws alone).
+    n_opp_search: int = 160
     n_pairs_scored: int = 256  # best cross pairs (by the cheap losses) that also get L_P
     scope_steps: int = 20  # SCOPE steps per action (N_os), as in SCOPE
     cpf_steps_first: int = 6  # CPFGrasp steps at the first SCOPE step of an action

@@ -344,13 +344,12 @@ class MultiScope:
         c = self.config
         n = c.n_opp
         n_elite = max(1, int(round(c.elite_fraction * n)))
-        poses = {arm: np.zeros((0, 3)) for arm in ARMS}
-        if c.n_opp_search <= n:
-            poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
+        n_fresh = max(0, c.n_opp_search - n)
+        # The first action starts from the fresh draws alone (n_opp of them when there are none).
+        poses = {arm: self.sample_prior(arm, n) if n_fresh == 0 else np.zeros((0, 3)) for arm in ARMS}
         memory: list[dict] = []  # one entry per finished action: lines of action, contact cloud, active flag
         carried_contacts: dict[str, np.ndarray] | None = None
         score_c_last: float | None = None
-        n_fresh = max(0, c.n_opp_search - n)
         results = []
         for a, obs in enumerate(observations):
             t_action = time.perf_counter()
