@@ -8,6 +8,7 @@ from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.multiscope import MultiScope, ObjectSetup
 from multiscope.experiments.evaluate import pose_errors
 from multiscope.prior import DEFAULT_PRIOR
+from multiscope.robot.hand import GraspRule
 from synthetic import box_model, probe_model, synthetic_observations
 
 CONTACTS = [((0.012, 0.0, 0.08), (1, 0, 0)), ((0.0, 0.004, 0.05), (0, 1, 0)), ((0.003, 0.0, 0.12), (0, 0, 1)),
@@ -20,8 +21,10 @@ def _run(seed, n_actions, config):
     rng = np.random.default_rng(100 + seed)
     truth = {"tool": DEFAULT_PRIOR["tool"].sample(rng), "probe": DEFAULT_PRIOR["probe"].sample(rng)}
     obs, _ = synthetic_observations(tool, probe, truth["tool"], truth["probe"], CONTACTS[:n_actions], seed=seed)
-    none = np.zeros((0, 3))
-    setups = {arm: ObjectSetup(ObjectGeometry.from_model(m, config.clp_motion_radius), DEFAULT_PRIOR[arm], none, none)
+    # The synthetic box and probe are not held by a Panda hand: every pose in the prior is a grasp.
+    anything = {arm: GraspRule(m.sdf, m.grasp_width, tolerance=np.inf, min_pad_coverage=0.0)
+                for arm, m in (("tool", tool), ("probe", probe))}
+    setups = {arm: ObjectSetup(ObjectGeometry.from_model(m, config.clp_motion_radius), DEFAULT_PRIOR[arm], anything[arm])
               for arm, m in (("tool", tool), ("probe", probe))}
     estimator = MultiScope(setups, config)
     return estimator.run(obs), truth, estimator

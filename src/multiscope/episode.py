@@ -17,10 +17,16 @@ Episode file (``save_episode`` / ``load_episode``)::
         {"joint_positions": {"tool": [7 rad], "probe": [7 rad]},
          "gripper_width":   {"tool": m, "probe": m},
          "wrench":          {"tool": [Fx, Fy, Fz, Tx, Ty, Tz], "probe": [...]},   # N, N·m, in E
-         "sensor_covariance": {"tool": [[6x6]], "probe": [[6x6]]}}                # optional
+         "sensor_covariance": {"tool": [[6x6]], "probe": [[6x6]]},               # optional
+         "commanded": {"push_W": [3], "start_q": [7 rad], ...}}                   # optional
       ],
       "meta": {...}                         # free-form provenance
     }
+
+``commanded`` is what the robot's controller knew it asked for: the unit push
+direction of the guarded move in W and the probe arm's joints at its stand-off
+start (plus free-form keys, such as the target's name). The estimator may use it;
+it is never the truth.
 
 Truth file (``save_truth`` / ``load_truth``)::
 
@@ -86,6 +92,8 @@ class Episode:
         gripper_widths: arm -> ``(A,)`` metres.
         wrenches: arm -> ``(A, 6)`` external wrench on the hand at E, in E.
         sensor_covariance: arm -> ``(A, 6, 6)`` ``Sigma_m`` when known, else absent.
+        commanded: per action, what the controller commanded (``push_W`` (3,) unit, world;
+            ``start_q`` (7,) rad; free-form keys), or None when not recorded.
         source: "simulation" or "recording"; meta: free-form provenance.
     """
 
@@ -95,12 +103,19 @@ class Episode:
     gripper_widths: dict[str, np.ndarray]
     wrenches: dict[str, np.ndarray]
     sensor_covariance: dict[str, np.ndarray] = field(default_factory=dict)
+    commanded: list[dict] | None = None
     source: str = "simulation"
     meta: dict = field(default_factory=dict)
 
     @property
     def n_actions(self) -> int:
         return int(self.wrenches["tool"].shape[0])
+
+    def push_W(self, action: int) -> np.ndarray | None:
+        """The commanded unit push direction ``(3,)`` of an action (world), if recorded."""
+        if not self.commanded or self.commanded[action] is None or "push_W" not in self.commanded[action]:
+            return None
+        return np.asarray(self.commanded[action]["push_W"], dtype=float)
 
     def robot_config(self):
         """The :class:`multiscope.robot.config.RobotConfig` this episode was recorded with."""
@@ -118,7 +133,9 @@ class Truth:
         contact_points_W: ``(A, 3)`` true contact point per action, world frame.
         contact_points_E: arm -> ``(A, 3)`` the same point in that arm's E.
         forces_W: arm -> ``(A, 3)`` contact force on that arm's object, world frame.
-        actions: per action, a dict describing it (name, tool surface point and normal in O).
+        actions: per action, a dict describing it (name, target, what was touched:
+            ``"contact": "tool" | "other" | "none"``, the true normal, whether it slipped).
+        meta: free-form (the simulator's friction coefficient and normal force).
     """
 
     poses: dict[str, np.ndarray]
@@ -126,6 +143,7 @@ class Truth:
     contact_points_E: dict[str, np.ndarray]
     forces_W: dict[str, np.ndarray]
     actions: list[dict] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
 
     @property
     def n_actions(self) -> int:
@@ -173,6 +191,8 @@ def episode_to_dict(ep: Episode) -> dict:
             action["sensor_covariance"] = {
                 arm: _plain(ep.sensor_covariance[arm][i]) for arm in ARMS if arm in ep.sensor_covariance
             }
+        if ep.commanded and ep.commanded[i] is not None:
+            action["commanded"] = _plain(ep.commanded[i])
         actions.append(action)
     return {
         "format": EPISODE_FORMAT,
@@ -215,6 +235,7 @@ def truth_to_dict(truth: Truth) -> dict:
         "version": VERSION,
         "poses": {arm: _plain(np.asarray(truth.poses[arm], dtype=float)) for arm in ARMS},
         "actions": actions,
+        "meta": _plain(truth.meta),
     }
 
 
@@ -366,6 +387,7 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
     widths = {arm: [] for arm in ARMS}
     wrenches = {arm: [] for arm in ARMS}
     covs = {arm: [] for arm in ARMS}
+    commanded: list[dict | None] = []
     has_cov = None
     for i, action in enumerate(actions):
         where = f"actions[{i}]"
@@ -414,6 +436,7 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
                 if np.linalg.eigvalsh(S).min() < -1e-12 * max(1.0, np.abs(S).max()):
                     c.fail(f, "not positive semi-definite")
                 covs[arm].append(S)
+        commanded.append(_commanded(c, action.get("commanded"), f"{where}.commanded", n_joints["probe"]))
 
     meta = data.get("meta", {})
     if not isinstance(meta, dict):
@@ -425,9 +448,30 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
         gripper_widths={arm: np.array(widths[arm]) for arm in ARMS},
         wrenches={arm: np.array(wrenches[arm]) for arm in ARMS},
         sensor_covariance={arm: np.array(covs[arm]) for arm in ARMS} if has_cov else {},
+        commanded=commanded if any(cmd is not None for cmd in commanded) else None,
         source=src,
         meta=meta,
     )
+
+
+def _commanded(c: _Checker, value, where: str, n_joints: int) -> dict | None:
+    """An action's optional ``commanded`` record: ``push_W`` a unit 3-vector, ``start_q`` the probe arm's joints."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        c.fail(where, f"expected an object, got {_short(value)}")
+    out = dict(value)
+    if "push_W" in value:
+        push = c.array(value["push_W"], f"{where}.push_W", (3,))
+        if abs(float(np.linalg.norm(push)) - 1.0) > 1e-6:
+            c.fail(f"{where}.push_W", f"expected a unit direction, got length {np.linalg.norm(push):.4g}")
+        out["push_W"] = push.tolist()
+    if "start_q" in value:
+        q = c.array(value["start_q"], f"{where}.start_q", (n_joints,))
+        if np.any(np.abs(q) > MAX_JOINT_ABS):
+            c.fail(f"{where}.start_q", f"{q.tolist()} exceeds 2*pi: joint positions must be radians")
+        out["start_q"] = q.tolist()
+    return out
 
 
 def load_episode(path: str | Path) -> Episode:
@@ -468,12 +512,19 @@ def truth_from_dict(data, *, source: str = "<truth>") -> Truth:
                 c.fail(f"{where}.force_W.{arm}", f"|F| = {np.linalg.norm(f):.4g} exceeds {MAX_FORCE} N")
             forces[arm].append(f)
         extras.append({k: v for k, v in action.items() if k not in ("contact_point_W", "contact_point_E", "force_W")})
+        contact = extras[-1].get("contact", "tool")
+        if contact not in ("tool", "other", "none"):
+            c.fail(f"{where}.contact", f"expected 'tool', 'other' or 'none', got {_short(contact)}")
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        c.fail("meta", f"expected an object, got {_short(meta)}")
     return Truth(
         poses=poses,
         contact_points_W=np.array(points_W).reshape(-1, 3),
         contact_points_E={arm: np.array(points_E[arm]).reshape(-1, 3) for arm in ARMS},
         forces_W={arm: np.array(forces[arm]).reshape(-1, 3) for arm in ARMS},
         actions=extras,
+        meta=meta,
     )
 
 

@@ -18,6 +18,18 @@ def pose_triple(text: str) -> tuple[float, float, float]:
     return values
 
 
+AIM_HELP = (
+    "how each poke is aimed: 'estimate' (default: from the estimate after the pokes so far, the first from "
+    "the nominal grasp; what a robot does), 'nominal' (every poke from the nominal grasp, the paper's open loop) "
+    "or 'truth' (an oracle that aims with the true poses: only to reproduce the paper, whose true offsets are zero)"
+)
+
+
+def add_aim_option(parser: argparse.ArgumentParser, default: str = "estimate") -> None:
+    """``--aim estimate|nominal|truth``."""
+    parser.add_argument("--aim", choices=("estimate", "nominal", "truth"), default=default, help=AIM_HELP)
+
+
 def action_count(text: str) -> str | int:
     """``"named"`` or a positive number of random actions."""
     if text == "named":

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multiscope.cli.args import action_count, pose_triple
+from multiscope.cli.args import action_count, add_aim_option, pose_triple
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
 
@@ -74,10 +74,22 @@ def _add_estimator_options(p: argparse.ArgumentParser) -> None:
 
 def _print_step(step: dict, n_total: int) -> None:
     t, p = step["tool"], step["probe"]
-    flag = "  (memory dropout)" if step.get("memory_dropout") else ""
-    print(f"{step['action'] + 1:>3}/{n_total:<3} {step['name'][:18]:<18} "
-          f"{t['trans_err_cm']:7.2f} {t['rot_err_deg']:+8.2f} {p['trans_err_cm']:9.2f} {p['rot_err_deg']:+8.2f} "
-          f"{step['runtime_s']:7.2f}{flag}", flush=True)
+    notes = []
+    if step.get("contact", "tool") != "tool":
+        notes.append(f"{step['contact'].upper()}: {step.get('detail', 'no contact with the tool')}")
+    if step.get("slipped"):
+        notes.append("slipped")
+    if step.get("memory_dropout"):
+        notes.append("memory dropout")
+    if not step.get("used", True) and step.get("contact", "tool") == "tool":
+        notes.append(f"not used: {step.get('skipped', '')}")
+    flag = f"  ({'; '.join(notes)})" if notes else ""
+    if t["trans_err_cm"] is None:
+        errors = f"{'-':>7} {'-':>8} {'-':>9} {'-':>8}"
+    else:
+        errors = f"{t['trans_err_cm']:7.2f} {t['rot_err_deg']:+8.2f} {p['trans_err_cm']:9.2f} {p['rot_err_deg']:+8.2f}"
+    print(f"{step['action'] + 1:>3}/{n_total:<3} {step['name'][:22]:<22} {errors} {step['runtime_s']:7.2f}{flag}",
+          flush=True)
 
 
 def cmd_trial(args) -> int:
@@ -88,10 +100,11 @@ def cmd_trial(args) -> int:
     config = _config(args)
     spec = TrialSpec(tool=args.tool, probe=args.probe, seed=args.seed, offset=args.offset,
                      random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
-                     noise=args.noise)
-    print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {args.seed}, noise {100 * args.noise:g}%, "
-          f"losses {config.losses.letters()}", flush=True)
-    print(f"{'action':<8} {'':<18} {'tool cm':>7} {'tool deg':>8} {'probe cm':>9} {'probe deg':>8} {'time s':>7}")
+                     noise=args.noise, aim=args.aim)
+    offsets = "random offsets" if args.random_offset else ("given offset" if args.offset is not None else "zero offsets")
+    print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {args.seed}, {offsets}, aim {args.aim}, "
+          f"noise {100 * args.noise:g}%, losses {config.losses.letters()}", flush=True)
+    print(f"{'poke':<8} {'':<22} {'tool cm':>7} {'tool deg':>8} {'probe cm':>9} {'probe deg':>8} {'time s':>7}")
     n_total = len(spec.use_actions) if spec.use_actions else (spec.actions if isinstance(spec.actions, int) else 5)
 
     def on_action(i: int, step: dict) -> None:
@@ -104,6 +117,8 @@ def cmd_trial(args) -> int:
           f"[{100 * truth['tool'][0]:.2f} cm, {100 * truth['tool'][1]:.2f} cm, {np.rad2deg(truth['tool'][2]):.2f}°]   "
           f"probe = [{100 * truth['probe'][0]:.2f} cm, {100 * truth['probe'][1]:.2f} cm, {np.rad2deg(truth['probe'][2]):.2f}°]")
     f = record["final"]
+    touched = sum(s["contact"] == "tool" for s in record["steps"])
+    print(f"contact: {touched} of {len(record['steps'])} pokes touched the tool ({100 * record['contact_rate']:.0f}%)")
     print(f"final  tool {f['tool']['trans_err_cm']:.2f} cm {f['tool']['rot_err_deg']:+.2f}°   "
           f"probe {f['probe']['trans_err_cm']:.2f} cm {f['probe']['rot_err_deg']:+.2f}°   "
           f"({record['runtime_s']:.1f} s: simulate {record['timing_s']['simulate']:.1f} s, "
@@ -239,9 +254,11 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for the simulation and the estimator (default 0)")
     p.add_argument("--offset", type=pose_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad)")
     p.add_argument("--random-offset", action="store_true", help="draw both true offsets from the whole prior")
-    p.add_argument("--actions", type=action_count, default="named", help="'named' (the tool's 5) or N random actions")
+    p.add_argument("--actions", type=action_count, default="named",
+                   help="'named' (the tool's 5) or N pokes chosen for the mesh from the belief")
     p.add_argument("--use-actions", type=_index_list, help="give the estimator only these actions, e.g. 1 or 1,3,5")
     p.add_argument("--noise", type=float, default=0.0, help="wrench noise as a fraction of |F| and |T| (e.g. 0.05)")
+    add_aim_option(p)
     p.add_argument("--json", type=Path, help="write the trial record here")
     p.add_argument("--picture", type=Path, help="write the error picture (PNG) here")
     _add_mesh_options(p)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multiscope.cli.args import action_count, pose_triple
+from multiscope.cli.args import action_count, add_aim_option, pose_triple
 from multiscope.errors import ConfigError
 
 ARMS = ("tool", "probe")
@@ -35,27 +35,41 @@ def cmd_simulate(args) -> int:
         raise ConfigError(f"--noise: expected a fraction in [0, 1) such as 0.05, got {args.noise}")
     tool = load_model(args.tool)
     probe = load_model(args.probe)
+    aim = args.aim
+    if aim == "estimate":
+        # Closed loop: the estimator runs after each poke and the next is aimed from its estimate.
+        from multiscope.estimator.config import EstimatorConfig
+        from multiscope.experiments.trial import ClosedLoop
+
+        loop = ClosedLoop({"tool": tool, "probe": probe}, EstimatorConfig(seed=args.seed), None,
+                          np.random.default_rng(np.random.SeedSequence([args.seed, 7])), lambda *_: None)
+        aim = loop.belief
     episode, truth = simulate_episode(
         tool, probe,
         tool_offset=args.offset, probe_offset=args.probe_offset, random_offset=args.random_offset,
-        actions=args.actions, noise=args.noise, seed=args.seed,
+        actions=args.actions, aim=aim, noise=args.noise, seed=args.seed,
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     save_episode(episode, out / "episode.json")
     save_truth(truth, out / "truth.json")
 
-    print(f"simulated {episode.n_actions} pokes of {tool.name} with {probe.name} (seed {args.seed}, noise {args.noise:g})")
+    print(f"simulated {episode.n_actions} pokes of {tool.name} with {probe.name} "
+          f"(seed {args.seed}, aim {args.aim}, noise {args.noise:g})")
     for arm in ARMS:
         x, z, theta = truth.poses[arm]
         print(f"  true {arm:5s} offset: x {x * 100:+6.2f} cm  z {z * 100:+6.2f} cm  theta {np.rad2deg(theta):+6.2f} deg")
-    print("  #  action                 contact_W (cm)              |F_tool| N  |F_probe| N")
+    print("  #  poke                   touched  contact_W (cm)              |F_tool| N  |F_probe| N")
     for i in range(episode.n_actions):
-        name = truth.actions[i].get("name", "") if truth.actions else ""
+        info = truth.actions[i] if truth.actions else {}
         c = truth.contact_points_W[i] * 100
         f_t = np.linalg.norm(episode.wrenches["tool"][i][:3])
         f_p = np.linalg.norm(episode.wrenches["probe"][i][:3])
-        print(f"  {i + 1:<2d} {name:22s} ({c[0]:+6.2f}, {c[1]:+6.2f}, {c[2]:+6.2f})   {f_t:9.3f}  {f_p:10.3f}")
+        note = f"  {info['detail']}" if info.get("detail") else ("  (slipped)" if info.get("slipped") else "")
+        print(f"  {i + 1:<2d} {info.get('name', ''):22s} {info.get('contact', 'tool'):7s}  "
+              f"({c[0]:+6.2f}, {c[1]:+6.2f}, {c[2]:+6.2f})   {f_t:9.3f}  {f_p:10.3f}{note}")
+    touched = sum(a.get("contact", "tool") == "tool" for a in truth.actions)
+    print(f"  {touched} of {episode.n_actions} pokes touched the tool")
     print(f"wrote {out / 'episode.json'} and {out / 'truth.json'}")
     if args.picture:
         from multiscope.sim.render import render_scene
@@ -95,9 +109,11 @@ def register(subparsers) -> None:
         "simulate",
         help="simulate a poking episode in PyBullet; write episode.json and truth.json",
         description=(
-            "Two Pandas on a table, one holding the tool, one the probe, each at its true in-hand pose; "
-            "the probe pokes the tool with 3 N per action. Writes DIR/episode.json (observations only: joint "
-            "positions, gripper widths, wrist wrenches) and DIR/truth.json (true poses, contacts, forces)."
+            "Two Pandas on a table, one holding the tool, one the probe, each at its true in-hand pose. Each poke "
+            "is planned from what the robot believes (--aim), then executed against the truth: a guarded move "
+            "until the true meshes meet, pushing with 3 N. Writes DIR/episode.json (observations only: joint "
+            "positions, gripper widths, wrist wrenches, commanded pushes) and DIR/truth.json (true poses, what "
+            "each poke touched, contacts, forces)."
         ),
     )
     p.add_argument("--tool", default="wrench", help="built-in tool (wrench, hex_key, pawl, gear) or a mesh file")
@@ -107,7 +123,8 @@ def register(subparsers) -> None:
     p.add_argument("--random-offset", action="store_true",
                    help="draw the offsets not given from the whole prior (valid grasps only)")
     p.add_argument("--actions", type=action_count, default="named",
-                   help="'named' (the tool's 5 named pokes, default) or N seeded random reachable pokes")
+                   help="'named' (the tool's 5 named pokes, default) or N pokes chosen for the mesh from the belief")
+    add_aim_option(p)
     p.add_argument("--noise", type=float, default=0.0,
                    help="wrench noise: sigma = this fraction of |F| and of |T| per action (e.g. 0.05)")
     p.add_argument("--seed", type=int, required=True, help="seed for offsets, random actions and noise")

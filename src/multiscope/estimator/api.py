@@ -14,13 +14,14 @@ from typing import Callable
 import numpy as np
 
 from multiscope.episode import Episode
+from multiscope.errors import EpisodeError
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope, ObjectSetup
 from multiscope.estimator.observations import observations_from_episode
-from multiscope.models import fingers
 from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR, PoseBox
+from multiscope.robot.hand import GraspRule
 
 RESULT_FORMAT = "multiscope.estimate"
 RESULT_VERSION = 1
@@ -29,18 +30,7 @@ RESULT_VERSION = 1
 def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox) -> ObjectSetup:
     """The estimator's view of one held object, with the finger geometry at ``gripper_width`` (m)."""
     geometry = ObjectGeometry.from_model(model, config.clp_motion_radius)
-    # Only the finger bodies' inner faces and the palm's face can touch an object
-    # between the pads: test those (a 4 mm grid), not the whole finger volume.
-    points = fingers.finger_points_E(gripper_width, spacing=0.004)
-    inner = np.abs(points[:, 1]) <= np.abs(points[:, 1]).min() + 1e-9
-    palm = points[:, 2] >= points[:, 2].min() - 1e-9
-    palm &= (points[:, 2] <= fingers.PALM_Z + 1e-9) & (np.abs(points[:, 1]) <= 0.5 * gripper_width + 0.002)
-    return ObjectSetup(
-        geometry=geometry,
-        prior=prior,
-        finger_points_E=points[inner | palm],
-        pad_points_E=fingers.pad_points_E(spacing=0.003),
-    )
+    return ObjectSetup(geometry=geometry, prior=prior, grasp=GraspRule(model.sdf, gripper_width))
 
 
 def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: EstimatorConfig | None = None,
@@ -57,15 +47,25 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
         on_action: called with ``(index, estimate)`` as each action finishes.
         source: names the episode in error messages (its file, usually).
 
+    Actions whose wrenches show no contact are skipped (see
+    :func:`multiscope.estimator.observations.contact_problem`); the estimator's
+    ``skipped`` lists them as ``(index, reason)``, and each estimate's ``action``
+    says which episode action it follows.
+
     Raises:
         ConfigError: ``actions`` empty or out of range for the episode.
+        EpisodeError: no action made contact.
     """
     config = (config or EstimatorConfig()).validate()
     prior = prior or DEFAULT_PRIOR
     setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm])
               for arm in ARMS}
-    observations = observations_from_episode(episode, config, actions=actions, source=source)
+    skipped: list[tuple[int, str]] = []
+    observations = observations_from_episode(episode, config, actions=actions, source=source, skipped=skipped)
+    if not observations:
+        raise EpisodeError(f"{source}: no action made contact ({'; '.join(f'action {a + 1}: {why}' for a, why in skipped[:3])})")
     estimator = MultiScope(setups, config)
+    estimator.skipped = skipped
     return estimator.run(observations, on_action=on_action), estimator
 
 
@@ -74,7 +74,7 @@ def estimate_to_dict(estimates: list[ActionEstimate], config: EstimatorConfig, a
     steps = []
     for i, est in enumerate(estimates):
         steps.append({
-            "action": int(actions[i]) if actions is not None else i,
+            "action": int(est.action) if est.action >= 0 else (int(actions[i]) if actions is not None else i),
             **{arm: {"estimate": est.poses[arm].tolist(), "spread": est.spread[arm].tolist(),
                      "contact_E": est.contact_E[arm].tolist()} for arm in ARMS},
             "score": est.score,

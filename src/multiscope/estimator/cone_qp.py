@@ -129,14 +129,15 @@ def _tangent_basis(n: np.ndarray) -> tuple[tuple, tuple]:
     return (1.0 + sign * nx * nx * a, sign * b, -sign * nx), (b, sign + ny * ny * a, -ny)
 
 
-def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -> np.ndarray:
+def friction_cone_generators(inward_normals: np.ndarray, mu: float | np.ndarray, n_fc: int) -> np.ndarray:
     """Unit edges of the linearised (pyramidal) friction cone at each contact.
 
     Args:
         inward_normals: ``(N, 3)`` contact normals pointing into the object
             (any frame; normalised here, must be non-zero).
-        mu: Coulomb friction coefficient, ``> 0``; the pyramid's edges lie on
-            the circular cone of half-angle ``atan(mu)`` (an inscribed pyramid).
+        mu: Coulomb friction coefficient, ``> 0``, one for all contacts or ``(N,)``
+            one per contact; the pyramid's edges lie on the circular cone of
+            half-angle ``atan(mu)`` (an inscribed pyramid).
         n_fc: number of edges, ``>= 3``.
 
     Returns:
@@ -149,9 +150,11 @@ def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -
         points into the cone.
     """
     normals = _as_float_array("inward_normals", inward_normals, ((None, 3),))
-    mu = float(mu)
-    if not np.isfinite(mu) or mu <= 0.0:
-        raise ValueError(f"mu: expected a finite friction coefficient > 0, got {mu}")
+    mu = np.asarray(mu, dtype=float)
+    if mu.ndim > 1 or (mu.ndim == 1 and mu.shape[0] != normals.shape[0]):
+        raise ValueError(f"mu: expected one coefficient or one per contact ({normals.shape[0]}), got shape {mu.shape}")
+    if not np.all(np.isfinite(mu)) or np.any(mu <= 0.0):
+        raise ValueError(f"mu: expected finite friction coefficients > 0, got {mu if mu.ndim == 0 else mu.min()}")
     if int(n_fc) != n_fc or n_fc < 3:
         raise ValueError(f"n_fc: expected an integer >= 3, got {n_fc}")
     n_fc = int(n_fc)
@@ -164,14 +167,18 @@ def friction_cone_generators(inward_normals: np.ndarray, mu: float, n_fc: int) -
     cos_b = 1.0 / np.sqrt(1.0 + mu * mu)
     sin_b = mu * cos_b
     phi = 2.0 * np.pi * np.arange(n_fc) / n_fc
-    ct, st = sin_b * np.cos(phi), sin_b * np.sin(phi)
+    if mu.ndim == 0:
+        ct, st = sin_b * np.cos(phi), sin_b * np.sin(phi)
+    else:  # per contact: (N, n_fc)
+        ct, st = sin_b[:, None] * np.cos(phi), sin_b[:, None] * np.sin(phi)
+    cos_n = cos_b * n if mu.ndim == 0 else cos_b[:, None] * n
     # One (N, n_fc) pass per component; unit to rounding (cos^2 + sin^2 = 1).
     D = np.empty((n.shape[0], n_fc, 3))
     comp = np.empty((n.shape[0], n_fc))
     for c in range(3):
         np.multiply(t1[c][:, None], ct, out=comp)
         comp += t2[c][:, None] * st
-        comp += (cos_b * n[:, c])[:, None]
+        comp += cos_n[:, c][:, None]
         D[:, :, c] = comp
     return D
 

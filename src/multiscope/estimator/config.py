@@ -74,15 +74,18 @@ class EstimatorConfig:
     top_k_clp: int = 6  # CLPs per OPP used in the pairwise sums of L_C and L_F
 
     # --- measurement model --------------------------------------------------
-    mu: float = 0.4  # friction coefficient of the linearised cone (one value, used everywhere)
+    mu: float = 0.5  # friction coefficient of the linearised cone (one value, used everywhere)
     n_fc: int = 8  # friction-cone generators
     sigma_force: float = 0.05  # N, default Sigma_m when the episode has no sensor covariance
     sigma_torque: float = 0.004  # N*m
+    # A poke whose force (on either arm) is below this, or below 5 sigma of its force noise,
+    # touched nothing and is not a measurement (it is skipped with a message).
+    min_contact_force: float = 0.5  # N
     kappa: float = 1.0  # CLP weight s_i ~ exp(-kappa * loss_i)
     # A prior on the friction angle (deg): penalises tangential force as 0.5*(angle/sigma)^2.
-    # None reproduces the paper's flat cone; pokes push along the normal, so a prior
-    # towards normal forces makes orientations observable. See docs/estimator.md.
-    friction_angle_sigma_deg: float | None = 6.0
+    # None (the default) is the paper's flat cone. A real poke's force follows its command,
+    # not the surface normal, so the prior only holds for oracle-aimed pokes. See docs/estimator.md.
+    friction_angle_sigma_deg: float | None = None
 
     # --- pair score (Eqs. 1-3, 5, 9): loss / scale, summed ------------------
     losses: Losses = field(default_factory=Losses)
@@ -110,6 +113,17 @@ class EstimatorConfig:
     dropout_noise_gain: float = 3.0
     estimate: str = "weighted_mean"  # "weighted_mean" of the final pairs or "best" pair
 
+    # --- joint refinement (estimator/refine.py) -------------------------------
+    refine: bool = True  # polish the filter's best modes against every poke at once
+    refine_modes: int = 3  # distinct modes of the final pairs refined; the lowest cost wins
+    refine_line_sigma: float = 0.0003  # m, a contact's distance from a measured line of action (floor)
+    refine_surface_sigma: float = 0.0003  # m, a contact's distance from each surface
+    refine_angle_sigma_deg: float = 2.0  # deg beyond the friction cone
+    refine_robust_scale: float = 3.0  # whitened residual where the soft-L1 loss turns linear
+    refine_max_evaluations: int = 300
+    refine_restart_residual: float = 3.0  # restart the refinement when a whitened residual is beyond this
+    refine_restarts: int = 9  # starts per object, turned about its contact over the prior's theta range
+
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
         out["noise_initial"] = list(self.noise_initial)
@@ -122,7 +136,7 @@ class EstimatorConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{where}: {name} = {value!r}: expected a positive integer")
-        for name in ("mu", "sigma_force", "sigma_torque", "kappa", "clp_motion_radius", "scale_contact", "scale_force",
+        for name in ("mu", "sigma_force", "sigma_torque", "min_contact_force", "kappa", "clp_motion_radius", "scale_contact", "scale_force",
                      "scale_wrench", "scale_memory", "scale_penetration", "delta_c"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:

@@ -81,6 +81,8 @@ def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 _CONFIGURED = object()
+#: The widest friction cone a CLP gets (an edge's widening is capped here), rad.
+MAX_CONE_HALF_ANGLE = np.deg2rad(80.0)
 
 
 def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
@@ -95,7 +97,10 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
     n, c = idx.shape
     points_E = transform_points(E_T_O, geometry.points_O[idx])
     inward_E = -rotate_vectors(E_T_O, geometry.normals_O[idx])
-    generators = friction_cone_generators(inward_E.reshape(-1, 3), config.mu, config.n_fc)
+    # On a sharp edge the normal is anywhere between its faces': the cone widens by half their angle.
+    extra = geometry.cone_extra[idx].reshape(-1)
+    mu = np.tan(np.minimum(np.arctan(config.mu) + extra, MAX_CONE_HALF_ANGLE)) if extra.any() else config.mu
+    generators = friction_cone_generators(inward_E.reshape(-1, 3), mu, config.n_fc)
     solution = solve_contact_wrench(points_E.reshape(-1, 3), generators, wrench_E, whitening)
     loss = solution.loss.reshape(n, c)
     forces_E = solution.force.reshape(n, c, 3)
@@ -103,7 +108,7 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
         norm = np.linalg.norm(forces_E, axis=-1)
         cos = np.einsum("ncj,ncj->nc", forces_E, inward_E) / np.maximum(norm, 1e-12)
         angle = np.arccos(np.clip(cos, -1.0, 1.0))
-        angle = np.where(norm > 1e-9, angle, 0.0)
+        angle = np.where(norm > 1e-9, np.maximum(angle - geometry.cone_extra[idx], 0.0), 0.0)
         loss = loss + 0.5 * (angle / friction_sigma) ** 2
     scores = log_normalize(-config.kappa * loss, axis=1)
     # |Gamma_i - Gamma_EE| in whitened units is sqrt(2 * residual loss); with the

@@ -13,6 +13,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multiscope.models.object_model import ObjectModel, SignedDistance
+from multiscope.models.sampling import sharp_edge_samples
+
+#: Samples within this distance (m) of a contact count for its friction cone (see ``cone_violation``).
+NORMAL_RADIUS = 0.0012
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,6 +35,9 @@ class ObjectGeometry:
         face_of: ``(M,)`` face index of each sample (-1 for samples in no face).
         face_flat, face_offsets, face_sizes: the faces laid end to end, for drawing samples of many faces at once.
         center_O, radius: a sphere in O that bounds the object (with a 5 mm margin).
+        cone_extra: ``(M,)`` rad by which a sample's friction cone is widened: 0 on a face; half
+            the angle between the two faces for a sample on a sharp edge
+            (:func:`multiscope.models.sampling.sharp_edge_samples`), whose normal is their bisector.
     """
 
     name: str
@@ -47,12 +54,39 @@ class ObjectGeometry:
     face_flat: np.ndarray  # all faces' sample indices, face after face
     face_offsets: np.ndarray  # (F,) where each face starts in face_flat
     face_sizes: np.ndarray  # (F,) samples per face
+    cone_extra: np.ndarray  # (M,) rad
+    mesh_vertices: np.ndarray  # (V, 3) the mesh, for exact distances
+    mesh_faces: np.ndarray  # (T, 3)
+
+    def exact_sdf(self, points_O: np.ndarray) -> np.ndarray:
+        """Exact signed distance ``(n,)`` (m, negative inside) of points ``(n, 3)`` to the mesh (libigl's AABB tree)."""
+        import igl
+
+        distance, _, _, _ = igl.signed_distance(np.ascontiguousarray(points_O, dtype=float), self.mesh_vertices,
+                                                self.mesh_faces)
+        return np.asarray(distance, dtype=float)
 
     @classmethod
     def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
         points = np.ascontiguousarray(model.surface_points, dtype=float)
         normals = np.ascontiguousarray(model.surface_normals, dtype=float)
         faces = [np.asarray(f, dtype=np.int64) for f in model.faces if len(f) > 0]
+        # Samples on the sharp edges, each joining the face of its nearest face sample (so the
+        # CLP motion model's jumps within a face can land on the face's edges).
+        edge_points, edge_normals, edge_half = sharp_edge_samples(model.mesh)
+        cone_extra = np.zeros(len(points))
+        if len(edge_points):
+            face_of_sample = np.full(len(points), -1, dtype=np.int64)
+            for f, members in enumerate(faces):
+                face_of_sample[members] = f
+            _, nearest = cKDTree(points).query(edge_points)
+            first = len(points)
+            points = np.vstack([points, edge_points])
+            normals = np.vstack([normals, edge_normals])
+            cone_extra = np.concatenate([cone_extra, edge_half])
+            owner = face_of_sample[nearest]
+            new_idx = first + np.arange(len(edge_points))
+            faces = [np.concatenate([members, new_idx[owner == f]]) for f, members in enumerate(faces)]
         if model.tip is not None:
             # A probe touches with its tip, whose flat end may be smaller than the
             # sample spacing: make sure it is a CLP candidate (and a face of its own).
@@ -61,6 +95,7 @@ class ObjectGeometry:
             if len(tip_idx) == 0:
                 points = np.vstack([points, tip])
                 normals = np.vstack([normals, [0.0, 0.0, 1.0]])
+                cone_extra = np.append(cone_extra, 0.0)
                 tip_idx = np.array([len(points) - 1])
             in_faces = np.concatenate(faces) if faces else np.zeros(0, dtype=np.int64)
             if not np.isin(tip_idx, in_faces).all():
@@ -90,7 +125,9 @@ class ObjectGeometry:
         sizes = np.array([len(f) for f in faces])
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree, face_of,
-                   center, radius, np.concatenate(faces), offsets, sizes)
+                   center, radius, np.concatenate(faces), offsets, sizes, cone_extra,
+                   np.ascontiguousarray(model.mesh.vertices, dtype=float),
+                   np.ascontiguousarray(model.mesh.faces, dtype=np.int64))
 
     def random_in_faces(self, face: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random sample index of each face in ``face`` (any shape)."""
@@ -101,6 +138,38 @@ class ObjectGeometry:
         """The outward normal ``(n, 3)`` of the surface sample nearest each point ``(n, 3)`` (exact mesh normals)."""
         _, idx = self.tree.query(points_O)
         return self.normals_O[idx]
+
+    def normal_and_cone_at(self, points_O: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`normal_at`, with the nearest sample's cone widening ``(n,)`` (rad)."""
+        _, idx = self.tree.query(points_O)
+        return self.normals_O[idx], self.cone_extra[idx]
+
+    def cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
+                       radius: float = NORMAL_RADIUS, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
+        """How far a force leaves the friction cone at each point, trying every sample within ``radius``.
+
+        Near an edge the nearest sample may lie on either face, or on the edge; a contact
+        there is possible if the force fits the cone of any surface within reach.
+
+        Args:
+            points_O: ``(n, 3)`` contact points (O).
+            inward_O: ``(n, 3)`` unit force directions on the object (pointing into it).
+            half_angle: rad, the friction cone's half-angle (``atan(mu)``).
+        Returns:
+            ``(beyond (n,), normal (n, 3))``: the smallest angle (rad, >= 0) by which the force
+            leaves a nearby sample's (widened) cone, and that sample's outward normal.
+        """
+        dist, idx = self.tree.query(points_O, k=min(k, len(self.points_O)))
+        dist, idx = np.atleast_2d(dist), np.atleast_2d(idx)
+        normals = self.normals_O[idx]  # (n, k, 3)
+        cos = np.clip(-np.einsum("nkj,nj->nk", normals, inward_O), -1.0, 1.0)
+        beyond = np.maximum(np.arccos(cos) - half_angle - self.cone_extra[idx], 0.0)
+        within = dist <= radius
+        within[:, 0] = True  # the nearest sample always counts
+        beyond = np.where(within, beyond, np.inf)
+        best = np.argmin(beyond, axis=1)
+        rows = np.arange(len(idx))
+        return beyond[rows, best], normals[rows, best]
 
     def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""

@@ -99,7 +99,8 @@ def line_of_action(wrench_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf: SignedDistance,
                       center_O: np.ndarray, radius: float, n_samples: int = 128,
-                      normal_at=None, inflate: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      normal_at=None, inflate: float = 0.0, cone_at=None,
+                      cone_half_angle: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a line of action first enters the object, for every pose at once.
 
     Walking along ``+d`` (the force pushes into the object) from outside the
@@ -112,6 +113,10 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
         center_O, radius: a sphere in O that bounds the object.
         normal_at: optional ``points_O (n, 3) -> outward unit normals (n, 3)``; by
             default the SDF's gradient (which a grid smooths at sharp edges and tips).
+        cone_at: optional ``(points_O (n, 3), inward (n, 3)) -> beyond (n,)``: the angle (rad)
+            by which the force leaves the surface's friction cone there beyond ``cone_half_angle``
+            (:meth:`multiscope.estimator.geometry.ObjectGeometry.cone_violation`); when given, the
+            returned ``angle`` is that excess instead of the angle to the normal.
         inflate: grow the object by this much (m) first: the entry into ``SDF < inflate``,
             then projected back onto the surface along the SDF's gradient.
     Returns:
@@ -147,10 +152,13 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
         d_entry, g_entry = sdf(np.nan_to_num(entry_O))
         entry_O = entry_O - d_entry[:, None] * g_entry
         entry_E = transform_points(E_T_O, entry_O[:, None, :])[:, 0]
-    grad_O = sdf(entry_O)[1] if normal_at is None else normal_at(np.nan_to_num(entry_O))
     d_O = np.einsum("nji,j->ni", E_T_O[:, :3, :3], d_E)  # R^T d per pose
-    cos = -np.einsum("nj,nj->n", d_O, grad_O) / np.maximum(np.linalg.norm(grad_O, axis=1), 1e-12)
-    angle = np.arccos(np.clip(cos, -1.0, 1.0))
+    if cone_at is not None:
+        angle = cone_at(np.nan_to_num(entry_O), d_O)
+    else:
+        grad_O = sdf(entry_O)[1] if normal_at is None else normal_at(np.nan_to_num(entry_O))
+        cos = -np.einsum("nj,nj->n", d_O, grad_O) / np.maximum(np.linalg.norm(grad_O, axis=1), 1e-12)
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
     entry_E[~hit] = np.nan
     angle[~hit] = np.nan
     return entry_E, angle, hit

@@ -24,6 +24,7 @@ and never imports the simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -35,9 +36,10 @@ from multiscope.estimator import cpfgrasp as cpf
 from multiscope.estimator import losses as L
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
+from multiscope.estimator.refine import Refinement, refine
 from multiscope.estimator.resampling import systematic_resample
-from multiscope.estimator.validity import grasp_valid
 from multiscope.prior import PoseBox
+from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
 ARMS = ("tool", "probe")
@@ -56,6 +58,8 @@ class ActionObservation:
     wrench: dict[str, np.ndarray]
     whitening: dict[str, np.ndarray]
     sensor_sigma: dict[str, tuple[float, float]] | None = None
+    action: int = -1  # its index in the episode
+    push_W: np.ndarray | None = None  # the commanded push direction (world), when the episode records it
 
 
 @dataclass(frozen=True)
@@ -108,8 +112,7 @@ class ObjectSetup:
 
     geometry: ObjectGeometry
     prior: PoseBox
-    finger_points_E: np.ndarray
-    pad_points_E: np.ndarray
+    grasp: GraspRule  # the same rule the simulator draws its true poses with
 
 
 @dataclass
@@ -134,6 +137,60 @@ class ActionEstimate:
     dropped: bool
     runtime_s: float
     stage_s: dict[str, float] = field(default_factory=dict)
+    action: int = -1  # the episode action it follows
+    covariance: dict[str, np.ndarray] | None = None  # arm -> (3, 3), from the joint refinement
+    refined: bool = False
+
+
+@dataclass
+class MemoryEntry:
+    """What the filter keeps of one finished action.
+
+    Attributes:
+        action: its index among the actions used.
+        active: False once memory dropout has removed its contact cloud.
+        W_T_E: arm -> ``(4, 4)`` E's pose during the action.
+        scales: the loss scales its noise implied.
+        lines: arm -> ``(r0 (3,), d (3,))``, the measured line of action in that arm's E.
+        cloud: arm -> ``(points_E (Q, 3), weights (Q,))``, the contact cloud (Eq. 8), filled
+            by the next action's consistency check; None until then.
+    """
+
+    action: int
+    active: bool
+    W_T_E: dict[str, np.ndarray]
+    scales: _Scales
+    lines: dict[str, tuple[np.ndarray, np.ndarray]]
+    observation: ActionObservation | None = None
+    cloud: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+
+    def copy(self) -> "MemoryEntry":
+        return dataclasses.replace(self)
+
+
+@dataclass
+class FilterState:
+    """The belief MultiSCOPE carries from one action to the next.
+
+    Attributes:
+        poses: arm -> ``(n_opp, 3)`` the carried object-pose particles (empty before the first action).
+        memory: one :class:`MemoryEntry` per finished action.
+        carried_contacts: arm -> ``(n_opp, 3)`` each carried pair's contact estimate in E.
+        score_c_last: mean ``S_C`` of the carried pairs at the end of the last action.
+        n_actions: actions taken so far.
+        rng_state: the random stream's state (numpy ``bit_generator.state``).
+        initial_poses: arm -> the first action's starting population (the prior draws).
+        refined: arm -> ``(3,)`` the last joint refinement's poses (a start for the next).
+    """
+
+    poses: dict[str, np.ndarray]
+    memory: list[MemoryEntry]
+    carried_contacts: dict[str, np.ndarray] | None
+    score_c_last: float | None
+    n_actions: int
+    rng_state: dict
+    initial_poses: dict[str, np.ndarray] | None = None
+    refined: dict[str, np.ndarray] | None = None
 
 
 @dataclass
@@ -183,8 +240,7 @@ class MultiScope:
         return t1
 
     def _valid(self, arm: str, poses: np.ndarray) -> np.ndarray:
-        obj = self.objects[arm]
-        return grasp_valid(pose2d_to_matrix(poses), obj.geometry.sdf, obj.finger_points_E, obj.pad_points_E)
+        return self.objects[arm].grasp.valid(poses)
 
     def sample_prior(self, arm: str, n: int) -> np.ndarray:
         """``n`` grasp-valid poses drawn uniformly from the arm's prior box."""
@@ -217,7 +273,7 @@ class MultiScope:
         return sigma * (c.probe_noise_ratio if arm == "probe" else 1.0)
 
     def _evaluate(self, obs: ActionObservation, poses: dict[str, np.ndarray], clp_idx: dict[str, np.ndarray],
-                  cpf_steps: int, memory_entries: list[dict], error_min: dict[str, float]) -> _Evaluation:
+                  cpf_steps: int, memory_entries: list[MemoryEntry], error_min: dict[str, float]) -> _Evaluation:
         c = self.config
         n = poses["tool"].shape[0]
         scales = action_scales(obs, c, self.reach)
@@ -236,10 +292,10 @@ class MultiScope:
             contact_E[arm] = cpf.contact_estimate(state)
             valid[arm] = self._valid(arm, poses[arm])
             mem[arm] = np.zeros(n)
-            active = [m for m in memory_entries if m["active"] and arm in m.get("cloud", {})]
+            active = [m for m in memory_entries if m.active and m.cloud is not None and arm in m.cloud]
             if c.losses.memory and c.memory_mode in ("cloud", "both") and active:
-                cloud_pts = np.concatenate([m["cloud"][arm][0] for m in active])
-                cloud_w = np.concatenate([m["cloud"][arm][1] for m in active])
+                cloud_pts = np.concatenate([m.cloud[arm][0] for m in active])
+                cloud_w = np.concatenate([m.cloud[arm][1] for m in active])
                 mem[arm] = L.memory_loss(cloud_pts, cloud_w, E_T_O, geo.sdf) / c.scale_memory
             finite = eps[arm][valid[arm]]
             if len(finite):
@@ -276,7 +332,7 @@ class MultiScope:
         self._timed("pair_losses", t0)
         return _Evaluation(states, pair_t, pair_p, score_c, score_opp, contact_E)
 
-    def _line_memory(self, poses: dict[str, np.ndarray], entries: list[dict]) -> np.ndarray:
+    def _line_memory(self, poses: dict[str, np.ndarray], entries: list[MemoryEntry]) -> np.ndarray:
         """Consistency of every tool x probe combination with earlier actions' lines of action ``(n, n)``.
 
         For each earlier action both arms measured the line the contact force acted
@@ -292,23 +348,27 @@ class MultiScope:
         cone = np.arctan(c.mu)
         for entry in entries:
             points_W, own, levers = {}, {}, {}
-            scales = entry["scales"]
+            scales = entry.scales
             for arm in ARMS:
                 sigma = scales.friction[arm]
                 geo = self.objects[arm].geometry
-                r0, d = entry["lines"][arm]
+                r0, d = entry.lines[arm]
                 # A noisy line is known only to within its sideways offset: it must enter
                 # the object grown by twice that (a thin probe tip would be missed otherwise).
-                pts_E, angle, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses[arm]), geo.sdf,
-                                                        geo.center_O, geo.radius, normal_at=geo.normal_at,
-                                                        inflate=2.0 * scales.line_offset[arm])
-                if sigma is not None:
+                if sigma is not None:  # the friction-angle prior: the angle to the normal
+                    pts_E, angle, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses[arm]), geo.sdf,
+                                                            geo.center_O, geo.radius, normal_at=geo.normal_at,
+                                                            inflate=2.0 * scales.line_offset[arm])
                     cost = 0.5 * (np.nan_to_num(angle) / sigma) ** 2
-                else:
-                    cost = np.where(np.nan_to_num(angle) > cone, c.line_miss_penalty, 0.0)
+                else:  # the flat cone: how far the force leaves the cone of the surface there (edges included)
+                    pts_E, beyond, hit = L.line_entry_points(
+                        r0, d, pose2d_to_matrix(poses[arm]), geo.sdf, geo.center_O, geo.radius,
+                        inflate=2.0 * scales.line_offset[arm],
+                        cone_at=lambda p_O, d_O, g=geo: g.cone_violation(p_O, d_O, cone)[0])
+                    cost = 0.5 * (np.nan_to_num(beyond) / np.deg2rad(c.refine_angle_sigma_deg)) ** 2
                 # Capped: one line that no pose explains (an outlier) costs no more than a miss.
                 own[arm] = np.where(hit, np.minimum(cost, c.line_miss_penalty), c.line_miss_penalty)
-                points_W[arm] = np.where(hit[:, None], transform_points(entry["W_T_E"][arm], pts_E[:, None, :])[:, 0], 0.0)
+                points_W[arm] = np.where(hit[:, None], transform_points(entry.W_T_E[arm], pts_E[:, None, :])[:, 0], 0.0)
                 levers[arm] = np.where(hit, np.linalg.norm(np.nan_to_num(pts_E), axis=1), 0.0)
             gap = np.linalg.norm(points_W["tool"][:, None, :] - points_W["probe"][None, :, :], axis=-1)
             gap = gap / scales.contact_scale(levers, c.scale_contact)
@@ -338,68 +398,180 @@ class MultiScope:
         return counts
 
     # ------------------------------------------------------------------ the filter
-    def run(self, observations: list[ActionObservation],
-            on_action: Callable[[int, ActionEstimate], None] | None = None) -> list[ActionEstimate]:
-        """Run MultiSCOPE over the actions in order; returns one estimate per action."""
+    def init_state(self) -> FilterState:
+        """The belief before any action: nothing carried, the random stream seeded from ``config.seed``."""
+        return FilterState(poses={arm: np.zeros((0, 3)) for arm in ARMS}, memory=[], carried_contacts=None,
+                           score_c_last=None, n_actions=0,
+                           rng_state=np.random.default_rng(self.config.seed).bit_generator.state)
+
+    def update(self, state: FilterState, obs: ActionObservation) -> tuple[FilterState, ActionEstimate]:
+        """One action of MultiSCOPE (Alg. 3's loop body): the new state and the estimate after it.
+
+        ``state`` is not changed; the same state and observation give the same result.
+        """
         c = self.config
         n = c.n_opp
         n_elite = max(1, int(round(c.elite_fraction * n)))
         n_fresh = max(0, c.n_opp_search - n)
-        # The first action starts from the fresh draws alone (n_opp of them when there are none).
-        poses = {arm: self.sample_prior(arm, n) if n_fresh == 0 else np.zeros((0, 3)) for arm in ARMS}
-        memory: list[dict] = []  # one entry per finished action: lines of action, contact cloud, active flag
-        carried_contacts: dict[str, np.ndarray] | None = None
-        score_c_last: float | None = None
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state.rng_state
+        a = state.n_actions
+        memory = [entry.copy() for entry in state.memory]
+        t_action = time.perf_counter()
+        self.timers = {}
+        error_min = {arm: np.inf for arm in ARMS}
+        poses = state.poses
+        if a == 0 and n_fresh == 0:
+            poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
+        # Each action's first step also scores fresh draws from the prior, so a mode
+        # the population lost (or never found) can come back if it fits all the
+        # measurements so far; resampling returns the population to n_opp.
+        if n_fresh:
+            poses = {arm: np.concatenate([poses[arm], self.sample_prior(arm, n_fresh)]) for arm in ARMS}
+        initial = {arm: p.copy() for arm, p in poses.items()} if a == 0 else state.initial_poses
+        carried = min(len(state.poses["tool"]), n)
+        clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, len(poses[arm]), c, self.rng) for arm in ARMS}
+        gain, dropped = 1.0, False
+        for i in range(c.scope_steps):
+            ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
+            t0 = time.perf_counter()
+            if i == 0:
+                score = ev.score_c
+                aligned = (ev.pair_t == ev.pair_p) & (ev.pair_t < carried)  # the pairs carried in
+                if a > 0 and state.carried_contacts is not None:
+                    s_aligned = ev.score_c[aligned]
+                    order = ev.pair_t[aligned]
+                    w = _weights(s_aligned)
+                    memory[-1].cloud = {arm: (state.carried_contacts[arm][order], w) for arm in ARMS}
+                    score_c0 = float(np.mean(s_aligned[np.isfinite(s_aligned)])) if np.isfinite(s_aligned).any() else np.inf
+                    if state.score_c_last is not None and score_c0 > c.delta_c * max(state.score_c_last, 1.0):
+                        memory[-1].active = False
+                        gain, dropped = c.dropout_noise_gain, True
+            else:
+                score = ev.score_opp
+            if i + 1 < c.scope_steps:
+                poses, clp_idx = self._resample(ev, score, poses, n, n_elite, a, i, gain)
+            self._timed("resample_noise", t0)
+        # Last step: the estimate, and the top pairs carried to the next action unperturbed.
+        estimate = self._estimate(ev, score, poses, obs, time.perf_counter() - t_action, dropped)
+        estimate.action = obs.action
+        order = np.resize(np.argsort(score, kind="stable")[:n], n)
+        finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
+        memory.append(MemoryEntry(action=a, active=True, W_T_E=obs.W_T_E, scales=action_scales(obs, c, self.reach),
+                                  lines={arm: L.line_of_action(obs.wrench[arm]) for arm in ARMS}, observation=obs))
+        carried_poses = {"tool": poses["tool"][ev.pair_t[order]], "probe": poses["probe"][ev.pair_p[order]]}
+        if c.refine:
+            t0 = time.perf_counter()
+            best = self._refine([m.observation for m in memory], self._modes(ev, score, poses, c.refine_modes),
+                                previous=state.refined)
+            if best is not None:
+                estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
+                estimate.covariance = {arm: best.covariance_of(arm) for arm in ARMS}
+                estimate.refined = True
+                # The refined pair joins the carried population in place of the worst.
+                for arm in ARMS:
+                    carried_poses[arm] = carried_poses[arm].copy()
+                    carried_poses[arm][-1] = best.poses[arm]
+            self._timed("refine", t0)
+            estimate.stage_s = dict(self.timers)
+            estimate.runtime_s = time.perf_counter() - t_action
+        new_state = FilterState(
+            poses=carried_poses,
+            memory=memory,
+            carried_contacts={"tool": ev.contact_E["tool"][ev.pair_t[order]],
+                              "probe": ev.contact_E["probe"][ev.pair_p[order]]},
+            score_c_last=float(np.mean(finite)) if len(finite) else None,
+            n_actions=a + 1,
+            rng_state=self.rng.bit_generator.state,
+            initial_poses=initial,
+            refined=None if not estimate.refined else {arm: estimate.poses[arm].copy() for arm in ARMS},
+        )
+        return new_state, estimate
+
+    def run(self, observations: list[ActionObservation],
+            on_action: Callable[[int, ActionEstimate], None] | None = None) -> list[ActionEstimate]:
+        """Run MultiSCOPE over the actions in order; returns one estimate per action.
+
+        A loop over :meth:`update` from :meth:`init_state`: the same observations give
+        the same estimates however often it is called.
+        """
+        state = self.init_state()
         results = []
         for a, obs in enumerate(observations):
-            t_action = time.perf_counter()
-            self.timers = {}
-            error_min = {arm: np.inf for arm in ARMS}
-            # Each action's first step also scores fresh draws from the prior, so a mode
-            # the population lost (or never found) can come back if it fits all the
-            # measurements so far; resampling returns the population to n_opp.
-            if n_fresh:
-                poses = {arm: np.concatenate([poses[arm], self.sample_prior(arm, n_fresh)]) for arm in ARMS}
+            state, estimate = self.update(state, obs)
             if a == 0:
-                self.initial_poses = {arm: p.copy() for arm, p in poses.items()}
-            clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, len(poses[arm]), c, self.rng) for arm in ARMS}
-            gain, dropped = 1.0, False
-            for i in range(c.scope_steps):
-                ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
-                t0 = time.perf_counter()
-                if i == 0:
-                    score = ev.score_c
-                    aligned = (ev.pair_t == ev.pair_p) & (ev.pair_t < n)  # the pairs carried in
-                    if a > 0 and carried_contacts is not None:
-                        s_aligned = ev.score_c[aligned]
-                        order = ev.pair_t[aligned]
-                        w = _weights(s_aligned)
-                        memory[a - 1]["cloud"] = {arm: (carried_contacts[arm][order], w) for arm in ARMS}
-                        score_c0 = float(np.mean(s_aligned[np.isfinite(s_aligned)])) if np.isfinite(s_aligned).any() else np.inf
-                        if score_c_last is not None and score_c0 > c.delta_c * max(score_c_last, 1.0):
-                            memory[a - 1]["active"] = False
-                            gain, dropped = c.dropout_noise_gain, True
-                else:
-                    score = ev.score_opp
-                last = i + 1 == c.scope_steps
-                if not last:
-                    poses, clp_idx = self._resample(ev, score, poses, n, n_elite, a, i, gain)
-                self._timed("resample_noise", t0)
-            # Last step: the estimate, and the top pairs carried to the next action unperturbed.
-            estimate = self._estimate(ev, score, poses, obs, time.perf_counter() - t_action, dropped)
-            order = np.argsort(score, kind="stable")[:n]
-            order = np.resize(order, n)
-            new_poses = {"tool": poses["tool"][ev.pair_t[order]], "probe": poses["probe"][ev.pair_p[order]]}
-            carried_contacts = {"tool": ev.contact_E["tool"][ev.pair_t[order]], "probe": ev.contact_E["probe"][ev.pair_p[order]]}
-            finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
-            score_c_last = float(np.mean(finite)) if len(finite) else None
-            poses = new_poses
-            memory.append({"action": a, "active": True, "W_T_E": obs.W_T_E, "scales": action_scales(obs, c, self.reach),
-                           "lines": {arm: L.line_of_action(obs.wrench[arm]) for arm in ARMS}})
+                self.initial_poses = state.initial_poses
             results.append(estimate)
             if on_action is not None:
                 on_action(a, estimate)
+        self.state = state
         return results
+
+    def _modes(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], k: int) -> list[dict]:
+        """Up to ``k`` distinct pairs of the final population, best first (apart by 3 mm or 3 deg in either object)."""
+        scale = np.array([0.003, 0.003, np.deg2rad(3.0)])
+        modes: list[dict] = []
+        for j in np.argsort(score, kind="stable"):
+            if not np.isfinite(score[j]):
+                break
+            pair = {"tool": poses["tool"][ev.pair_t[j]], "probe": poses["probe"][ev.pair_p[j]]}
+            if all(max(np.max(np.abs(pair[arm] - m[arm]) / scale) for arm in ARMS) > 1.0 for m in modes):
+                modes.append(pair)
+                if len(modes) >= k:
+                    break
+        return modes
+
+    def _refine(self, observations: list[ActionObservation], modes: list[dict],
+                previous: dict[str, np.ndarray] | None = None) -> Refinement | None:
+        """The lowest-cost refinement (:mod:`multiscope.estimator.refine`) that is a valid grasp.
+
+        Starts: the filter's ``modes`` and the ``previous`` action's estimate (which explained
+        every earlier poke). When even the best leaves a poke unexplained (a whitened residual
+        beyond ``refine_restart_residual``), the best and the previous estimate are restarted
+        along the direction the pokes see least: each object turned about its own contact
+        with the other (the probe about its tip), over its prior's range.
+        """
+        best = None
+
+        def consider(start: dict) -> Refinement | None:
+            nonlocal best
+            result = refine(self.objects, observations, start, self.config)
+            if result is None or not all(self._valid(arm, result.poses[arm][None])[0] for arm in ARMS):
+                return None
+            if best is None or result.cost < best.cost:
+                best = result
+            return result
+
+        for start in modes:
+            consider(start)
+        from_previous = consider(previous) if previous is not None else None
+        if best is not None and best.max_residual > self.config.refine_restart_residual:
+            bases = [best] + ([from_previous] if from_previous is not None and from_previous is not best else [])
+            for base in bases:
+                for arm in ARMS:
+                    for start in self._turned_about_contact(base, arm, observations):
+                        consider(start)
+        return best
+
+    def _turned_about_contact(self, base: Refinement, arm: str, observations: list[ActionObservation]) -> list[dict]:
+        """Starts with ``arm``'s object turned about its mean contact point (in its E) over the prior's theta range."""
+        pivot_E = np.mean([transform_points(invert(ob.W_T_E[arm]), c[None])[0]
+                           for ob, c in zip(observations, base.contacts_W)], axis=0)
+        half = self.objects[arm].prior.half_widths[2]
+        starts = []
+        for theta in np.linspace(-half, half, self.config.refine_restarts):
+            pose = base.poses[arm].copy()
+            d = theta - pose[2]
+            # Turn about the pivot in E's x-z plane: p' = R(d) (p - pivot) + pivot.
+            c, s = np.cos(d), np.sin(d)
+            rel = np.array([pose[0] - pivot_E[0], pose[1] - pivot_E[2]])
+            pose[0] = pivot_E[0] + c * rel[0] + s * rel[1]
+            pose[1] = pivot_E[2] - s * rel[0] + c * rel[1]
+            pose[2] = theta
+            start = {a: base.poses[a].copy() for a in ARMS}
+            start[arm] = np.clip(pose, -self.objects[arm].prior.half_widths, self.objects[arm].prior.half_widths)
+            starts.append(start)
+        return starts
 
     def _resample(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], n: int, n_elite: int,
                   action: int, step: int, gain: float):

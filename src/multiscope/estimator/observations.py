@@ -1,6 +1,13 @@
 """From an episode to what the estimator consumes: per action, E's pose in W, the wrenches, the whitening.
 
 E's pose comes from forward kinematics on the robot's URDF (never from a simulator).
+
+A poke that touched nothing is not a measurement. A robot sees a miss in its F/T
+trace: the force stays at the sensor's noise. :func:`contact_problem` applies the
+same test to each action, from the wrench and the noise the episode states
+(or the configured one): both arms must feel at least ``min_contact_force`` and
+five standard deviations of their force noise. Actions that fail it are left out
+of the observations, and :func:`observations_from_episode` says which and why.
 """
 
 from __future__ import annotations
@@ -13,12 +20,36 @@ from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.multiscope import ARMS, ActionObservation, default_whitening, whitening_from_covariance
 from multiscope.robot.config import RobotConfig, robot_from_episode_dict
 
+#: A contact's force must exceed this many standard deviations of the force noise.
+CONTACT_SIGMAS = 5.0
+
+
+def _force_sigma(episode: Episode, arm: str, action: int, config: EstimatorConfig) -> float:
+    cov = episode.sensor_covariance.get(arm) if episode.sensor_covariance else None
+    if cov is None:
+        return float(config.sigma_force)
+    return float(np.sqrt(np.diag(np.asarray(cov[action], dtype=float))[:3].mean()))
+
+
+def contact_problem(episode: Episode, action: int, config: EstimatorConfig) -> str | None:
+    """Why an action's wrenches show no contact (None if they do), e.g. ``"tool |F| 0.02 N ..."``."""
+    for arm in ARMS:
+        force = float(np.linalg.norm(episode.wrenches[arm][action][:3]))
+        threshold = max(float(config.min_contact_force), CONTACT_SIGMAS * _force_sigma(episode, arm, action, config))
+        if force < threshold:
+            return (f"no contact: the {arm} arm's |F| = {force:.3g} N is below {threshold:.3g} N "
+                    f"(min_contact_force, and {CONTACT_SIGMAS:g} sigma of its force noise)")
+    return None
+
 
 def observations_from_episode(episode: Episode, config: EstimatorConfig, robot: RobotConfig | None = None,
-                              actions: list[int] | None = None, source: str = "episode") -> list[ActionObservation]:
-    """One :class:`ActionObservation` per action (or per index in ``actions``, in that order).
+                              actions: list[int] | None = None, source: str = "episode",
+                              skipped: list[tuple[int, str]] | None = None) -> list[ActionObservation]:
+    """One :class:`ActionObservation` per action with a contact (or per index in ``actions``, in that order).
 
     ``actions`` holds 0-based indices into the episode's actions; repeats are allowed.
+    Actions whose wrenches show no contact (:func:`contact_problem`) are left out; when
+    ``skipped`` is a list, ``(index, reason)`` is appended to it for each.
 
     Raises:
         ConfigError: ``actions`` is empty or holds an index outside the episode (the
@@ -38,6 +69,11 @@ def observations_from_episode(episode: Episode, config: EstimatorConfig, robot: 
     fallback = default_whitening(config)
     out = []
     for a in chosen:
+        problem = contact_problem(episode, a, config)
+        if problem is not None:
+            if skipped is not None:
+                skipped.append((int(a), problem))
+            continue
         whitening, sigma = {}, {}
         for arm in ARMS:
             cov = episode.sensor_covariance.get(arm) if episode.sensor_covariance else None
@@ -53,5 +89,7 @@ def observations_from_episode(episode: Episode, config: EstimatorConfig, robot: 
             wrench={arm: np.asarray(episode.wrenches[arm][a], dtype=float) for arm in ARMS},
             whitening=whitening,
             sensor_sigma=sigma if len(sigma) == len(ARMS) else None,
+            action=int(a),
+            push_W=episode.push_W(a),
         ))
     return out

@@ -1,6 +1,20 @@
-"""One simulated MultiSCOPE trial: simulate, estimate, evaluate (the README's main job).
+"""One simulated MultiSCOPE trial: poke, estimate, aim the next poke, evaluate (the README's main job).
 
 The estimator sees only the episode; the truth is used afterwards, for the errors.
+How each poke is aimed is the trial's ``aim`` (:mod:`multiscope.planning.belief`):
+
+- ``estimate`` (the default, what a robot would do): the first poke is planned
+  from the nominal grasp; after each poke the estimator updates (one
+  :meth:`~multiscope.estimator.multiscope.MultiScope.update`, on that poke alone)
+  and the next poke is planned from its estimate;
+- ``nominal``: every poke from the nominal grasp (the paper's open loop), then the
+  estimator runs over the episode;
+- ``truth``: the oracle, planned from the true poses (the paper's protocol with
+  its zero offsets, and comparisons).
+
+A poke that touched nothing gives the estimator nothing (it is skipped from the
+wrench, as a robot would); the trial still records it, with what it touched, and
+the estimate stays where it was.
 """
 
 from __future__ import annotations
@@ -11,22 +25,27 @@ from typing import Callable
 
 import numpy as np
 
-from multiscope.estimator.api import estimate_episode
+from multiscope.episode import Episode
+from multiscope.estimator.api import object_setup
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.estimator.multiscope import ARMS, ActionEstimate
+from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope
+from multiscope.estimator.observations import observations_from_episode
 from multiscope.experiments.evaluate import pose_errors
 from multiscope.models import load_model
 from multiscope.models.object_model import ObjectModel
+from multiscope.planning.belief import DEFAULT_AIM, PoseBelief
+from multiscope.planning.targets import has_named_targets
+from multiscope.prior import DEFAULT_PRIOR
 
-DEFAULT_RANDOM_ACTIONS = 5  # pokes for a tool without a named set
+DEFAULT_CHOSEN_ACTIONS = 5  # pokes for a tool without a named set
 
 TRIAL_FORMAT = "multiscope.trial"
-TRIAL_VERSION = 1
+TRIAL_VERSION = 2
 
 
 @dataclass
 class TrialSpec:
-    """What to simulate: objects, true offsets, actions, sensor noise, seed."""
+    """What to simulate: objects, true offsets, actions, how they are aimed, sensor noise, seed."""
 
     tool: str = "wrench"
     probe: str = "probe"
@@ -37,20 +56,65 @@ class TrialSpec:
     actions: str | int = "named"
     use_actions: list[int] | None = None  # subset of the episode's actions given to the estimator
     noise: float = 0.0
+    aim: str = DEFAULT_AIM
 
 
 def has_named_actions(model: ObjectModel) -> bool:
-    """Whether the simulator has a named poke set for this (built-in) tool."""
-    from multiscope.sim.actions import NAMED_TOOLS
+    """Whether the planner has a named poke set for this (built-in) tool."""
+    return has_named_targets(model)
 
-    return model.info.get("source") == "built-in" and model.name in NAMED_TOOLS
+
+class ClosedLoop:
+    """The estimator stepped poke by poke inside a simulation, and the belief it aims the next poke with."""
+
+    def __init__(self, models: dict[str, ObjectModel], config: EstimatorConfig, use_actions: list[int] | None,
+                 rng: np.random.Generator, on_estimate: Callable[[int, ActionEstimate | None, str | None], None]):
+        self.config, self.use_actions, self.rng, self.on_estimate = config, use_actions, rng, on_estimate
+        setups = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm]) for arm in ARMS}
+        self.estimator = MultiScope(setups, config)
+        self.state = self.estimator.init_state()
+        self.last: ActionEstimate | None = None
+        self.done = 0
+        self.initial_poses = None
+
+    def sync(self, episode: Episode) -> None:
+        """Feed every action of ``episode`` not yet seen (contacts only) to the estimator."""
+        while self.done < episode.n_actions:
+            a = self.done
+            self.done += 1
+            skipped: list[tuple[int, str]] = []
+            if self.use_actions is not None and a not in self.use_actions:
+                self.on_estimate(a, None, "not used (--use-actions)")
+                continue
+            (obs,) = observations_from_episode(episode, self.config, actions=[a], skipped=skipped) or (None,)
+            if obs is None:
+                self.on_estimate(a, None, skipped[0][1])
+                continue
+            self.state, self.last = self.estimator.update(self.state, obs)
+            if self.initial_poses is None:
+                self.initial_poses = self.state.initial_poses
+            self.on_estimate(a, self.last, None)
+
+    def belief(self, episode: Episode | None) -> dict[str, PoseBelief]:
+        """The belief to plan the next poke from: the estimate so far (the nominal grasp before any contact)."""
+        if episode is not None:
+            self.sync(episode)
+        if self.last is None:
+            return {arm: PoseBelief.nominal(DEFAULT_PRIOR[arm], self.rng) for arm in ARMS}
+        spread = self.last.covariance or self.last.spread
+        return {arm: PoseBelief.from_estimate(self.last.poses[arm], spread[arm], DEFAULT_PRIOR[arm], self.rng)
+                for arm in ARMS}
 
 
 def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
               models: dict[str, ObjectModel] | None = None,
               on_action: Callable[[int, dict], None] | None = None) -> dict:
-    """Run one trial and return its JSON-ready record (see the README for the fields)."""
-    from multiscope.sim import simulate_episode  # the simulator is needed for trials only
+    """Run one trial and return its JSON-ready record (see the README for the fields).
+
+    ``on_action(i, step)`` is called as each poke's step is recorded.
+    """
+    from multiscope.estimator.api import estimate_episode
+    from multiscope.sim.simulate import simulate_episode  # the simulator is needed for trials only
 
     config = config or EstimatorConfig(seed=spec.seed)
     t_start = time.perf_counter()
@@ -58,36 +122,76 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     t_models = time.perf_counter()
     actions = spec.actions
     if actions == "named" and not has_named_actions(models["tool"]):
-        actions = DEFAULT_RANDOM_ACTIONS  # a user's tool: seeded random pokes
+        actions = DEFAULT_CHOSEN_ACTIONS  # a user's tool: pokes chosen for its mesh
+    estimates: dict[int, tuple[ActionEstimate | None, str | None]] = {}
+    estimate_s = [0.0]
+
+    def remember(a: int, est: ActionEstimate | None, why: str | None) -> None:
+        estimates[a] = (est, why)
+        if est is not None:
+            estimate_s[0] += est.runtime_s
+
+    loop = None
+    if spec.aim == "estimate":
+        aim_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7]))
+        loop = ClosedLoop(models, config, spec.use_actions, aim_rng, remember)
+        aim = loop.belief
+    else:
+        aim = spec.aim
     episode, truth = simulate_episode(
         models["tool"], models["probe"],
         tool_offset=spec.offset, probe_offset=spec.probe_offset, random_offset=spec.random_offset,
-        actions=actions, noise=spec.noise, seed=spec.seed,
+        actions=actions, aim=aim, noise=spec.noise, seed=spec.seed,
     )
-    t_sim = time.perf_counter()
-    truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
-    used = spec.use_actions if spec.use_actions is not None else list(range(episode.n_actions))
-    action_names = [truth.actions[a].get("name", f"action {a}") if a < len(truth.actions) else f"action {a}"
-                    for a in used]
-    steps: list[dict] = []
+    if loop is not None:
+        loop.sync(episode)
+        initial = loop.initial_poses
+    else:
+        used = spec.use_actions if spec.use_actions is not None else list(range(episode.n_actions))
+        for a in range(episode.n_actions):
+            if a not in used:
+                remember(a, None, "not used (--use-actions)")
+        ests, estimator = estimate_episode(episode, models, config, actions=used,
+                                           source=f"simulated {models['tool'].name} episode")
+        for a, why in estimator.skipped:
+            remember(a, None, why)
+        for est in ests:
+            remember(est.action, est, None)
+        initial = estimator.initial_poses
+    t_end = time.perf_counter()
 
-    def record(i: int, est: ActionEstimate) -> None:
-        step = {"action": int(used[i]), "name": action_names[i], "memory_dropout": est.dropped,
-                "runtime_s": est.runtime_s}
+    truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
+    steps: list[dict] = []
+    last: ActionEstimate | None = None
+    for a in range(episode.n_actions):
+        est, why = estimates.get(a, (None, "not estimated"))
+        info = truth.actions[a]
+        step = {"action": a, "name": info.get("name", f"action {a}"), "contact": info.get("contact", "tool"),
+                "slipped": bool(info.get("slipped", False)), "used": est is not None,
+                "memory_dropout": bool(est.dropped) if est is not None else False,
+                "runtime_s": est.runtime_s if est is not None else 0.0}
+        if why:
+            step["skipped"] = why
+        if info.get("detail"):
+            step["detail"] = info["detail"]
+        last = est if est is not None else last
         for arm in ARMS:
-            trans, rot = pose_errors(est.poses[arm], truth_poses[arm])
-            step[arm] = {"estimate": est.poses[arm].tolist(), "spread": est.spread[arm].tolist(),
-                         "trans_err_cm": trans, "rot_err_deg": rot,
-                         "particles": est.particles[arm].tolist()}
-        step["weights"] = est.weights.tolist()
+            if last is None:
+                step[arm] = {"estimate": None, "spread": None, "trans_err_cm": None, "rot_err_deg": None, "particles": []}
+                continue
+            trans, rot = pose_errors(last.poses[arm], truth_poses[arm])
+            step[arm] = {"estimate": last.poses[arm].tolist(), "spread": last.spread[arm].tolist(),
+                         "trans_err_cm": trans, "rot_err_deg": rot, "particles": last.particles[arm].tolist()}
+        step["weights"] = last.weights.tolist() if last is not None else []
         steps.append(step)
         if on_action is not None:
-            on_action(i, step)
+            on_action(a, step)
+    if last is None:
+        from multiscope.errors import EpisodeError
 
-    estimates, estimator = estimate_episode(episode, models, config, actions=used, on_action=record,
-                                            source=f"simulated {models['tool'].name} episode")
-    t_est = time.perf_counter()
-    initial = {arm: estimator.initial_poses[arm].tolist() for arm in ARMS}
+        raise EpisodeError(f"trial {spec.tool} seed {spec.seed}: no poke touched the tool, nothing to estimate "
+                           f"({'; '.join(s.get('detail', s['contact']) for s in steps)})")
+    contacts = [s["contact"] for s in steps]
     final = {arm: {k: steps[-1][arm][k] for k in ("estimate", "spread", "trans_err_cm", "rot_err_deg")} for arm in ARMS}
     return {
         "format": TRIAL_FORMAT,
@@ -96,14 +200,19 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "probe": models["probe"].name,
         "seed": spec.seed,
         "noise": spec.noise,
+        "aim": spec.aim,
+        "offsets": "random" if spec.random_offset else ("given" if spec.offset is not None else "zero"),
         "losses": config.losses.letters(),
-        "actions": action_names,
+        "actions": [s["name"] for s in steps],
+        "contact_rate": contacts.count("tool") / len(contacts),
+        "skipped_targets": episode.meta.get("skipped", []),
         "truth": {arm: truth_poses[arm].tolist() for arm in ARMS},
-        "initial": initial,
+        "initial": {arm: np.asarray(initial[arm]).tolist() for arm in ARMS} if initial is not None else None,
         "steps": steps,
         "final": final,
         "task_success": None,
-        "runtime_s": t_est - t_start,
-        "timing_s": {"models": t_models - t_start, "simulate": t_sim - t_models, "estimate": t_est - t_sim},
+        "runtime_s": t_end - t_start,
+        "timing_s": {"models": t_models - t_start, "simulate": t_end - t_models - estimate_s[0],
+                     "estimate": estimate_s[0]},
         "config": config.to_dict(),
     }

@@ -10,7 +10,6 @@
 - :mod:`~multiscope.models.sampling`     Poisson-disk surface samples with normals
 - :mod:`~multiscope.models.sdf`          GridSDF (fast) and ExactSDF (reference)
 - :mod:`~multiscope.models.segmentation` Alg. 1 and CLP seeding
-- :mod:`~multiscope.models.fingers`      Panda finger and pad points in E
 """
 
 from __future__ import annotations
@@ -30,7 +29,8 @@ from multiscope.models.object_model import ObjectModel, SignedDistance
 from multiscope.models.sampling import DEFAULT_SPACING, sample_surface
 from multiscope.models.sdf import DEFAULT_PADDING, DEFAULT_RESOLUTION, ExactSDF, GridSDF
 from multiscope.models.segmentation import auto_parameters, sample_face_seeds, sample_random_seeds, segment
-from multiscope.models.tools import BUILTIN_SPECS, PANDA_MAX_OPENING
+from multiscope.models.tools import BUILTIN_SPECS
+from multiscope.robot.hand import PANDA_MAX_OPENING
 
 __all__ = [
     "BUILTIN_TOOLS",
@@ -71,7 +71,7 @@ def _mesh_digest(mesh: trimesh.Trimesh) -> str:
 
 def _grasp_width(points: np.ndarray, source: str) -> float:
     """Opening (m) that holds the object at O: twice its largest |y| within the pads' footprint."""
-    from multiscope.models.fingers import PAD_HEIGHT, PAD_WIDTH
+    from multiscope.robot.hand import PAD_HEIGHT, PAD_WIDTH
 
     near = (np.abs(points[:, 0]) <= 0.5 * PAD_WIDTH) & (np.abs(points[:, 2]) <= 0.5 * PAD_HEIGHT)
     if not near.any():

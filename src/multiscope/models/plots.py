@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from multiscope.models import fingers
+from multiscope.robot import hand as fingers
 from multiscope.models.tools import PALM_CLEARANCE_Z
 
 

@@ -88,3 +88,40 @@ def sample_surface(
     face_index = np.asarray(face_index[mask], dtype=np.int64)
     normals = np.ascontiguousarray(mesh.face_normals[face_index], dtype=float)
     return points, normals, face_index
+
+
+def sharp_edge_samples(mesh: trimesh.Trimesh, spacing: float = DEFAULT_SPACING, min_angle_deg: float = 20.0
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points along the mesh's sharp convex edges, where a face sample never lies.
+
+    A contact often sits exactly on an edge: a probe's tip on a tool's corner, a
+    tool's corner on a probe's side. There the surface normal is any direction
+    between the two faces' normals, so a sample there carries the bisector as its
+    normal and half the angle between the faces as the widening of its friction
+    cone.
+
+    Args:
+        mesh: watertight mesh (m).
+        spacing: m between samples along an edge (each edge gets at least its midpoint).
+        min_angle_deg: edges whose faces turn by less than this are not sharp.
+    Returns:
+        ``points (K, 3)``, ``normals (K, 3)`` (unit, outward bisectors), ``half_angles (K,)`` (rad).
+    """
+    angles = np.asarray(mesh.face_adjacency_angles, dtype=float)
+    sharp = (angles >= np.deg2rad(min_angle_deg)) & np.asarray(mesh.face_adjacency_convex, dtype=bool)
+    if not sharp.any():
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    edges = np.asarray(mesh.face_adjacency_edges)[sharp]
+    faces = np.asarray(mesh.face_adjacency)[sharp]
+    normals = np.asarray(mesh.face_normals)
+    bisector = normals[faces[:, 0]] + normals[faces[:, 1]]
+    bisector /= np.linalg.norm(bisector, axis=1, keepdims=True)
+    a, b = np.asarray(mesh.vertices)[edges[:, 0]], np.asarray(mesh.vertices)[edges[:, 1]]
+    length = np.linalg.norm(b - a, axis=1)
+    counts = np.maximum(1, np.floor(length / spacing).astype(int))
+    which = np.repeat(np.arange(len(edges)), counts)
+    # Evenly along each edge, away from its ends (the corner itself belongs to several edges).
+    k = np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts)
+    t = (k + 0.5) / counts[which]
+    points = a[which] + t[:, None] * (b - a)[which]
+    return points, bisector[which], 0.5 * angles[sharp][which]

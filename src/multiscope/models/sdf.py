@@ -270,6 +270,34 @@ class GridSDF:
         """Signed distance ``(N,)`` (m) and outward unit gradient ``(N, 3)`` at ``points_O`` ``(N, 3)``."""
         return query_grid(self.table, self.origin, self.resolution, points_O)
 
+    def distance_and_derivative(self, points_O: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The interpolated distance ``(N,)`` and its exact spatial derivative ``(N, 3)`` (not normalised).
+
+        :meth:`__call__`'s gradient interpolates the nodes' exact gradients, which near a
+        sharp feature is not the derivative of the interpolated distance; a Gauss-Newton
+        solver needs the derivative of the function it minimises. Points outside the
+        grid are clamped onto it (the derivative is then that at the boundary).
+        NumPy, for a few points at a time.
+        """
+        points = np.asarray(points_O, dtype=np.float64).reshape(-1, 3)
+        shape = np.array(self.table.shape[:3])
+        u = (np.clip(points, self.box_min, self.box_max) - self.origin) / self.resolution
+        i0 = np.minimum(np.floor(u).astype(np.int64), shape - 2)
+        f = u - i0
+        d = self.table[..., 0]
+        value = np.zeros(len(points))
+        deriv = np.zeros((len(points), 3))
+        for corner in range(8):
+            bits = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
+            w = np.where(bits, f, 1.0 - f)  # (N, 3) per-axis weights
+            node = d[i0[:, 0] + bits[0], i0[:, 1] + bits[1], i0[:, 2] + bits[2]].astype(np.float64)
+            value += node * w.prod(axis=1)
+            sign = np.where(bits, 1.0, -1.0)
+            for axis in range(3):
+                others = np.prod(np.delete(w, axis, axis=1), axis=1)
+                deriv[:, axis] += node * sign[axis] * others
+        return value, deriv / self.resolution
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Plain arrays for the cache (see :func:`from_arrays`)."""
         return {"sdf_origin": self.origin, "sdf_resolution": np.array(self.resolution), "sdf_table": self.table}

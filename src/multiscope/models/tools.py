@@ -43,7 +43,6 @@ MM = 1e-3  # metres per millimetre
 # then still clears the palm face (45 mm behind E) by 1 mm.
 PALM_CLEARANCE_Z = -0.024
 MAX_TILT = np.deg2rad(15.0)
-PANDA_MAX_OPENING = 0.08  # m
 
 # The tools' grip tab (mm): 56 mm wide and reaching 32 mm above the grasp point,
 # so an 18 mm pad shifted 2 cm sideways still has 17 mm on it, and shifted 2 cm

@@ -57,7 +57,8 @@ def solve_ik(
     Damped least squares on the E-frame Jacobian, joints clamped ``limit_margin``
     (rad) inside their URDF limits, a null-space pull (gain ``null_gain``) toward
     ``q_start`` while far from the target (it is switched off within 10x the tolerance,
-    where damping would let it leave an error floor).
+    where damping would let it leave an error floor). It gives up early when 15
+    iterations in a row bring no progress (a joint limit, or out of reach).
 
     Args:
         arm: a :class:`multiscope.robot.config.ArmConfig`.
@@ -74,12 +75,18 @@ def solve_ik(
     q_rest = q.copy()
     best = (np.inf, np.inf, q.copy())
     eye6 = np.eye(6)
+    since_best = 0
     for _ in range(max_iters):
         W_T_E, J = arm.fk_jacobian(q)
         dp, dr = pose_error(W_T_E, W_T_E_target)
-        if dp + 0.05 * dr < best[0] + 0.05 * best[1]:
+        if dp + 0.05 * dr < 0.999 * (best[0] + 0.05 * best[1]):
             best = (dp, dr, q.copy())
+            since_best = 0
+        else:
+            since_best += 1
         if dp < 0.2 * pos_tol and dr < 0.2 * rot_tol:
+            break
+        if since_best >= 15:  # stalled: at a joint limit or out of reach
             break
         err = _twist_error(W_T_E, W_T_E_target)
         # Limit each step so the linearisation holds.

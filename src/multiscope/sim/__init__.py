@@ -1,7 +1,7 @@
 """The PyBullet simulator that produces episodes (optional extra: ``pip install multiscope[sim]``).
 
 - :mod:`multiscope.sim.world`     two Pandas on a table holding the objects at their true poses
-- :mod:`multiscope.sim.actions`   pokes: named sets per built-in tool, seeded random ones, IK and checks
+- :mod:`multiscope.sim.poke`      executing a planned poke: guarded move, true contact, stick/slip force
 - :mod:`multiscope.sim.wrench`    the wrist wrench a robot reports (J^T f, then pinv(J_E^T)), noise
 - :mod:`multiscope.sim.simulate`  :func:`simulate_episode` -> (Episode, Truth)
 - :mod:`multiscope.sim.render`    a picture of a poke (TinyRenderer) with the contact and force drawn

@@ -30,9 +30,9 @@ import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from multiscope.errors import ConfigError
-from multiscope.models import fingers
 from multiscope.models.object_model import ObjectModel
 from multiscope.robot.config import RobotConfig, load_robot_config
+from multiscope.robot.hand import grasp_rule
 from multiscope.transforms import invert, pose2d_to_matrix, transform_points
 
 ARMS = ("tool", "probe")
@@ -40,13 +40,6 @@ PANDA_URDF = "franka_panda/panda.urdf"
 HAND_LINK = 8  # panda_hand in pybullet_data's panda.urdf
 N_ARM_JOINTS = 7
 FINGER_JOINTS = (9, 10)
-
-# Panda finger pad, in E (metres): 21 mm wide along x (finger mesh), taken as
-# 18 mm long along z, centred on E's origin.
-# The palm face and the pad geometry are those of models/fingers.py, which the
-# estimator's grasp-validity check uses too: one hand, one test.
-PALM_Z_E = fingers.PALM_Z
-MIN_PAD_COVERAGE = fingers.MIN_PAD_COVERAGE
 
 TABLE_HALF_EXTENTS = (0.9, 0.45, 0.02)  # m; its top face is the world's z = 0
 
@@ -64,33 +57,13 @@ def pos_quat_to_matrix(pos, quat) -> np.ndarray:
     return T
 
 
-def pad_coverage(model: ObjectModel, pose: np.ndarray) -> float:
-    """Fraction of the finger pad (in E's x-z plane, y = 0) that lies inside the object.
-
-    Args:
-        model: the held object.
-        pose: ``(3,)`` in-hand pose ``[x, z, theta]`` (m, m, rad).
-    """
-    return float(fingers.pad_coverage(model.sdf, pose)[0])
-
-
 def grasp_problem(model: ObjectModel, pose: np.ndarray) -> str | None:
     """Why ``pose`` is not a valid grasp of ``model`` (None if it is).
 
-    Valid: the object covers at least ``MIN_PAD_COVERAGE`` of the finger pad, and no
-    point of it reaches behind the palm face (``z_E < PALM_Z_E``).
+    The one grasp rule (:class:`multiscope.robot.hand.GraspRule`), the same the
+    estimator applies to its particles, at the model's ``grasp_width``.
     """
-    coverage = pad_coverage(model, pose)
-    if coverage < MIN_PAD_COVERAGE:
-        return (
-            f"the object covers {coverage:.0%} of the finger pad (needs {MIN_PAD_COVERAGE:.0%}): "
-            "it would not be between the fingers"
-        )
-    vertices_E = transform_points(pose2d_to_matrix(pose), np.asarray(model.mesh.vertices))
-    lowest = float(vertices_E[:, 2].min())
-    if lowest < PALM_Z_E - 1e-3:
-        return f"the object reaches {1000 * (PALM_Z_E - lowest):.1f} mm into the palm (z_E = {lowest:.4f} m)"
-    return None
+    return grasp_rule(model).problem(pose)
 
 
 @dataclass
@@ -274,6 +247,38 @@ class SimWorld:
         right = self.link_pose(arm_name, FINGER_JOINTS[1])
         y_hand = self.link_pose(arm_name)[:3, 1]
         return float(np.dot(left[:3, 3] - right[:3, 3], y_hand))
+
+    def arm_clearance(self, *, exclude_objects: bool = False) -> tuple[float, str]:
+        """Smallest signed distance (m) between the probe side and the tool arm, the tool or the table; and what.
+
+        PyBullet's closest points on the URDF's collision shapes (each link's convex
+        hull; the held objects as their convex hulls). Negative is penetration. The
+        probe arm's two lowest links stand on the table and are not checked against
+        it. ``exclude_objects`` leaves out the probe arm's hand and fingers against the
+        tool and the probe against the tool arm's hand: the guarded move checks those
+        on the exact meshes (:mod:`multiscope.collision`), where a hull would fill the
+        wrench's jaw slot.
+        """
+        probe_arm, tool_arm = self.bodies["probe"], self.bodies["tool"]
+        probe, tool = self.held["probe"].body, self.held["tool"].body
+        # (body A, body B, what B is, lowest link of A checked, highest link of A checked, highest link of B)
+        pairs = [
+            (probe_arm, tool_arm, "the tool arm", 0, None, None),
+            (probe, tool_arm, "the tool arm (with the probe)", -1, None, HAND_LINK - 1 if exclude_objects else None),
+            (probe_arm, tool, "the tool (with the probe arm)", 0, HAND_LINK - 1 if exclude_objects else None, None),
+        ]
+        if self.table is not None:
+            pairs += [(probe_arm, self.table, "the table", 2, None, None), (probe, self.table, "the table", -1, None, None)]
+        closest, what = np.inf, ""
+        for a, b, label, first_link, last_link, last_link_b in pairs:
+            for c in p.getClosestPoints(a, b, 0.02, physicsClientId=self.client):
+                if c[3] < first_link or (last_link is not None and c[3] > last_link):
+                    continue
+                if last_link_b is not None and c[4] > last_link_b:
+                    continue
+                if c[8] < closest:
+                    closest, what = float(c[8]), label
+        return closest, what
 
     def objects_collide(self) -> bool:
         """Whether PyBullet reports any contact between the two objects (should stay False)."""

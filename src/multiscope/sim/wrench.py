@@ -53,6 +53,27 @@ def recorded_wrench(world, arm_name: str, contact_W: np.ndarray, force_W: np.nda
 
 #: Torque-noise floor as a lever arm (m): ``sigma_T >= level * |F| * TORQUE_FLOOR_LENGTH``.
 TORQUE_FLOOR_LENGTH = 0.01
+#: Force-noise floor (N): ``sigma_F >= level * FORCE_FLOOR``, so a poke that touched nothing reads noise too.
+FORCE_FLOOR = 0.5
+
+
+def noise_sigmas(wrench: np.ndarray, level: float, torque_floor_length: float = TORQUE_FLOOR_LENGTH) -> np.ndarray:
+    """Per-axis standard deviations ``(6,)`` of Sec. IV-C's noise for a wrench ``[F; T]`` (with the floors)."""
+    wrench = np.asarray(wrench, dtype=float)
+    force = max(float(np.linalg.norm(wrench[:3])), FORCE_FLOOR)
+    sigma_F = level * force
+    sigma_T = level * max(float(np.linalg.norm(wrench[3:])), torque_floor_length * force)
+    return np.array([sigma_F] * 3 + [sigma_T] * 3)
+
+
+def stated_covariance(measured: np.ndarray, level: float, torque_floor_length: float = TORQUE_FLOOR_LENGTH) -> np.ndarray:
+    """The sensor covariance ``(6, 6)`` an episode states for a *measured* wrench: the noise model at what was read.
+
+    A robot knows the noisy reading, not the true wrench, so its Sigma_m is computed
+    from the reading; computing it from the true magnitudes would hand the estimator
+    the noise-free ``|F|`` and ``|T|``.
+    """
+    return np.diag(noise_sigmas(measured, level, torque_floor_length) ** 2)
 
 
 def add_wrench_noise(
@@ -60,8 +81,10 @@ def add_wrench_noise(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian noise per Sec. IV-C: ``sigma_F = level*|F|``, ``sigma_T = level*|T|`` per axis.
 
-    One departure from the paper, for the estimator's sake: ``sigma_T`` is at least
-    ``level * |F| * torque_floor_length``. A poke along the probe's own axis through E
+    Two departures from the paper. ``sigma_F`` is at least ``level * FORCE_FLOOR``
+    (0.5 N), so that a poke that touched nothing reads noise, as a real sensor does,
+    rather than an exact zero; for a 3 N poke it changes nothing. And, for the
+    estimator's sake, ``sigma_T`` is at least ``level * |F| * torque_floor_length``. A poke along the probe's own axis through E
     has ``|T| ~ 1e-6 N·m``; the paper's rule would then record a torque "known" to
     1e-7 N·m, and a whitening ``Sigma_m^-1/2`` of ~1e7 that lets that one channel
     swamp every other. With the default 1 cm lever arm the floor only matters when
@@ -74,12 +97,10 @@ def add_wrench_noise(
         torque_floor_length: metres (see above).
     Returns:
         ``(noisy (6,), covariance (6, 6))``, the covariance ``diag(sigma_F^2 x3, sigma_T^2 x3)``
-        of the noise actually added.
+        of the noise actually added (what an episode states is :func:`stated_covariance` of
+        the noisy reading instead).
     """
     wrench = np.asarray(wrench, dtype=float)
-    force = float(np.linalg.norm(wrench[:3]))
-    sigma_F = level * force
-    sigma_T = level * max(float(np.linalg.norm(wrench[3:])), torque_floor_length * force)
-    sigma = np.array([sigma_F] * 3 + [sigma_T] * 3)
+    sigma = noise_sigmas(wrench, level, torque_floor_length)
     noisy = wrench + rng.standard_normal(6) * sigma
     return noisy, np.diag(sigma**2)
