@@ -11,9 +11,9 @@ each action, and the paper's row for the same tool (Table III).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from multiscope import files
 from multiscope.estimator.config import EstimatorConfig, Losses
 from multiscope.experiments.runner import format_comparison, paper_row, run_trials, summarize_trials
 from multiscope.experiments.trial import TrialSpec
@@ -37,7 +37,7 @@ def main() -> None:
     losses = Losses.from_letters(args.losses)
     records = run_trials(specs, args.out, lambda spec: EstimatorConfig(seed=spec.seed, losses=losses))
     summary = summarize_trials(records)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    files.write_json(args.out / "summary.json", summary)
     paper = None
     if args.losses == "full" and args.noise == 0:
         paper = paper_row("table3_tools", TOOL_ROWS.get(args.tool, ""))

@@ -28,3 +28,7 @@ class RecordingError(MultiscopeError):
 
 class UnreachableError(MultiscopeError):
     """A requested action whose pose the robot cannot reach."""
+
+
+class OutputError(MultiscopeError):
+    """An output file or folder that cannot be written (a folder given for a file, no permission, a full disk)."""

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscope import files
+
 ARMS = ("tool", "probe")
 PLANES = (("x", "z", 0, 1), ("x", "θ", 0, 2), ("z", "θ", 1, 2))
 PLANE_COLOURS = ("tab:red", "tab:green", "tab:blue")
@@ -99,6 +101,6 @@ def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Pa
                  f"noise {100 * record['noise']:.0f}%, losses {record['losses']}", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.98))
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    files.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

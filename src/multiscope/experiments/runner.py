@@ -10,11 +10,10 @@ paper's figures from ``data/paper_results.json``.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Callable, Iterable
 
-
+from multiscope import files
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.evaluate import summarize
 from multiscope.experiments.trial import TrialSpec, run_trial
@@ -28,12 +27,6 @@ def trial_key(spec: TrialSpec, config: EstimatorConfig) -> str:
     actions = "all" if spec.use_actions is None else "-".join(str(a + 1) for a in spec.use_actions)
     return (f"{spec.tool}_{spec.probe}_seed{spec.seed}_off-{offset}_act-{spec.actions}-{actions}"
             f"_noise{spec.noise:g}_loss-{config.losses.letters().replace('+', '')}_init-{config.clp_init}")
-
-
-def _write_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Callable[[TrialSpec], EstimatorConfig],
@@ -62,7 +55,7 @@ def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Call
                     step[arm].pop("particles", None)
                 step.pop("weights", None)
             record.pop("initial", None)
-        _write_atomic(path, record)
+        files.write_json(path, record)
         records.append(record)
         f = record["final"]
         bar.set_postfix_str(f"tool {f['tool']['trans_err_cm']:.2f} cm, probe {f['probe']['trans_err_cm']:.2f} cm")

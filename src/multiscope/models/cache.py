@@ -24,11 +24,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from multiscope import files
+from multiscope.errors import OutputError
 
 FORMAT_VERSION = 1
 
@@ -74,14 +76,11 @@ def save(path: str | os.PathLike, key: str, arrays: dict[str, np.ndarray], meta:
         "meta": meta or {},
     }
     header_bytes = np.frombuffer(json.dumps(header, sort_keys=True).encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with files.atomic_output(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, header=header_bytes, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    except OutputError as exc:
+        raise OSError(str(exc)) from None  # the caller warns and goes on without the cache
 
 
 def load(path: str | os.PathLike, key: str) -> tuple[dict[str, np.ndarray], dict]:

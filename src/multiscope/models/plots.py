@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope import files
 from multiscope.models import fingers
 from multiscope.models.tools import PALM_CLEARANCE_Z
 
@@ -74,7 +75,7 @@ def draw_tools(models, path: str) -> None:
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.suptitle("Built-in objects in their object frame O = nominal grasp frame E (x-z view, y into the page)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.95))
-    fig.savefig(path, dpi=130)
+    files.save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -120,5 +121,5 @@ def draw_segmentation(model, seg, path: str) -> None:
     ax_f.view_init(elev=elev, azim=azim)
     ax_f.set_title(f"{model.name} segmentation: {len(seg.faces)} faces", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    files.save_figure(fig, path, dpi=120)
     plt.close(fig)

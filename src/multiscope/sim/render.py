@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from multiscope.sim._pybullet import p
 
+from multiscope import files
 from multiscope.episode import Episode, Truth
 from multiscope.errors import ConfigError
 from multiscope.models.object_model import ObjectModel
@@ -113,8 +114,7 @@ def render_scene(
     )
     ax.set_axis_off()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        return files.save_figure(fig, path)
+    finally:
+        plt.close(fig)

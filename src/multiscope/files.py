@@ -1,0 +1,318 @@
+"""Reading and writing the project's files: checked paths, atomic writes, bounded JSON.
+
+Every file multiscope writes (episodes, truth, results, trial records, evaluations,
+configurations, pictures, the model cache) goes through :func:`atomic_output`: the
+content is written to a hidden temporary file in the target's own folder, flushed
+to disk, and renamed over the target only when complete. A failed or interrupted
+write leaves the earlier file as it was and no temporary file behind.
+
+Commands call :func:`check_output_file` (or :func:`check_output_dir`,
+:func:`check_picture_path`) on every output path *before* their long work, so an
+unwritable path is a one-line error in a second rather than after a minute of
+estimation. Missing parent folders are created at write time, like ``mkdir -p``.
+
+:func:`read_json` is the one JSON reader for user files: a missing file, a folder,
+a binary file, an empty or truncated file, an integer of hundreds of digits and
+nesting deeper than :data:`MAX_JSON_DEPTH` are each one-line errors naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from multiscope.errors import MultiscopeError, OutputError
+
+#: No multiscope file nests deeper than this (an episode's covariance is 7 levels down).
+MAX_JSON_DEPTH = 64
+#: Longest integer literal accepted in a JSON file (seeds go up to 2**63 - 1, 19 digits).
+MAX_INT_DIGITS = 24
+
+
+# ---------------------------------------------------------------------------------------------
+# Output paths
+
+
+def _nearest_existing(path: Path) -> Path:
+    """``path`` itself or its closest ancestor that exists."""
+    for candidate in (path, *path.parents):
+        if candidate.exists() or candidate.is_symlink():
+            return candidate
+    return Path(".")
+
+
+def _probe_folder(folder: Path, shown: str) -> None:
+    """Raise :class:`OutputError` unless a file can be created in ``folder``."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".multiscope-write-test-", dir=folder)
+    except OSError as exc:
+        raise OutputError(f"{shown}: cannot write in {folder} ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _check_parents(path: Path, shown: str) -> None:
+    """The folder that will hold ``path`` exists and is writable, or can be created."""
+    parent = path.parent
+    existing = _nearest_existing(parent)
+    if not existing.is_dir():
+        raise OutputError(f"{shown}: {existing} is a file, not a folder")
+    _probe_folder(existing, shown)
+
+
+def check_output_file(path: str | os.PathLike, flag: str | None = None) -> Path:
+    """Check that ``path`` can be written as a file, before any long work.
+
+    Args:
+        path: the output file.
+        flag: the option that named it (``"--out"``), shown in errors with the path.
+    Returns:
+        ``path`` as a :class:`Path` (a symlink resolved to its target).
+    Raises:
+        OutputError: ``path`` names a folder (or ends in a separator), an existing
+        non-regular file (a device, a pipe), lies under a file, or its folder is not
+        writable.
+    """
+    text = os.fspath(path)
+    shown = f"{flag} {text}" if flag else text
+    if not text:
+        raise OutputError(f"{flag or 'output'}: empty path")
+    target = Path(text)
+    if text.endswith(("/", os.sep)) or target.is_dir():
+        raise OutputError(f"{shown}: is a folder; expected a file name")
+    if target.is_symlink():
+        target = target.resolve()
+    if target.exists() and not target.is_file():
+        raise OutputError(f"{shown}: exists and is not a regular file")
+    _check_parents(target, shown)
+    return target
+
+
+def check_output_dir(path: str | os.PathLike, flag: str | None = None) -> Path:
+    """Check that ``path`` is, or can be made, a writable folder (before any long work).
+
+    Raises:
+        OutputError: ``path`` is a file, lies under a file, or cannot be written in.
+    """
+    text = os.fspath(path)
+    shown = f"{flag} {text}" if flag else text
+    if not text:
+        raise OutputError(f"{flag or 'output'}: empty path")
+    folder = Path(text)
+    existing = _nearest_existing(folder)
+    if not existing.is_dir():
+        what = "is a file" if existing == folder else f"lies under {existing}, which is a file"
+        raise OutputError(f"{shown}: {what}; expected a folder")
+    _probe_folder(existing, shown)
+    return folder
+
+
+def picture_formats() -> tuple[str, ...]:
+    """File extensions matplotlib can write (``png``, ``pdf``, ``svg``...)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(sorted(FigureCanvasBase.get_supported_filetypes()))
+
+
+def check_picture_path(path: str | os.PathLike, flag: str = "--picture") -> Path:
+    """:func:`check_output_file` plus an extension matplotlib can write.
+
+    Raises:
+        OutputError: as :func:`check_output_file`, or no or an unknown extension.
+    """
+    target = check_output_file(path, flag)
+    suffix = target.suffix.lower().lstrip(".")
+    formats = picture_formats()
+    if suffix not in formats:
+        got = f"extension .{suffix}" if suffix else "no extension"
+        raise OutputError(f"{flag} {os.fspath(path)}: {got}; expected a picture file ending in "
+                          f".png (or .{', .'.join(f for f in formats if f != 'png')})")
+    return target
+
+
+# ---------------------------------------------------------------------------------------------
+# Atomic writes
+
+
+def _new_file_mode(target: Path) -> int:
+    """The mode a plainly created file would get: the old file's, else 0o666 less the umask."""
+    try:
+        return target.stat().st_mode & 0o7777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds.
+
+    Missing parent folders are created. The temporary file has the target's suffix
+    (so writers that choose a format by name, like ``numpy.savez``, behave). If the
+    block raises, the temporary file is removed and ``path`` is left untouched.
+
+    Raises:
+        OutputError: the folder cannot be created or written, or the rename fails
+        (an :class:`OSError` from the block itself, e.g. a full disk, also becomes one).
+    """
+    target = Path(path)
+    if target.is_symlink():
+        target = target.resolve()
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=target.parent)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp, _new_file_mode(target))
+        os.replace(tmp, target)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_output`); returns the path."""
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, data, *, indent: int | None = 1) -> Path:
+    """Write ``data`` as strict JSON (no NaN or infinity), atomically, with a final newline.
+
+    The text is built before the file is touched, so data that cannot be written
+    (a NaN, a numpy array) raises ``ValueError``/``TypeError`` and leaves ``path`` as it was.
+    """
+    text = json.dumps(data, indent=indent, allow_nan=False) + "\n"
+    return write_text(path, text)
+
+
+def save_figure(fig, path: str | os.PathLike, **savefig_kwargs) -> Path:
+    """``fig.savefig`` through :func:`atomic_output`; the format is the path's extension (else matplotlib's default).
+
+    Raises:
+        OutputError: the file cannot be written, or its extension is no picture format.
+    """
+    import matplotlib
+
+    suffix = Path(path).suffix.lower().lstrip(".")
+    fmt = suffix or matplotlib.rcParams["savefig.format"]
+    if fmt not in picture_formats():
+        raise OutputError(f"{path}: .{fmt} is not a picture format matplotlib can write (try .png)")
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, format=fmt, **savefig_kwargs)
+    return Path(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _article(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
+def read_text(path: str | os.PathLike, what: str, error: type[MultiscopeError] = MultiscopeError) -> str:
+    """A user's text file, with one-line errors naming it.
+
+    Args:
+        path: the file.
+        what: what the file should be, for messages (``"episode"``, ``"configuration"``).
+        error: the :class:`MultiscopeError` subclass to raise.
+    Raises:
+        error: not found, a folder, unreadable, not UTF-8 text, or empty.
+    """
+    source = os.fspath(path)
+    p = Path(source)
+    expected = f"{_article(what)} {what} file"
+    if p.is_dir():
+        raise error(f"{source}: is a folder, expected {expected}")
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise error(f"{source}: {what} file not found") from None
+    except OSError as exc:
+        raise error(f"{source}: cannot read ({exc.strerror or exc})") from None
+    if b"\x00" in data:
+        raise error(f"{source}: not a text file (expected {expected})")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise error(f"{source}: not a text file (expected {expected})") from None
+    if not text.strip():
+        raise error(f"{source}: empty file (expected {expected})")
+    return text
+
+
+class _HugeInteger(ValueError):
+    pass
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise _HugeInteger(f"a {len(text.lstrip('-'))}-digit integer")
+    return int(text)
+
+
+def json_depth_exceeds(value, limit: int = MAX_JSON_DEPTH) -> bool:
+    """Whether parsed JSON ``value`` nests lists/objects more than ``limit`` deep (iterative)."""
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (list, dict)):
+            if depth > limit:
+                return True
+            children = item.values() if isinstance(item, dict) else item
+            stack.extend((child, depth + 1) for child in children if isinstance(child, (list, dict)))
+    return False
+
+
+def parse_json(text: str, source: str, what: str, error: type[MultiscopeError] = MultiscopeError):
+    """Parse JSON ``text`` from ``source``; errors as :func:`read_json`."""
+    try:
+        data = json.loads(text, parse_int=_bounded_int)
+    except _HugeInteger as exc:
+        raise error(f"{source}: holds {exc}; expected ordinary numbers (at most {MAX_INT_DIGITS} digits)") from None
+    except RecursionError:
+        raise error(f"{source}: nested too deeply (more than {MAX_JSON_DEPTH} levels of brackets)") from None
+    except json.JSONDecodeError as exc:
+        stripped = text.rstrip()
+        truncated = exc.pos >= len(stripped) - 1 or not stripped.endswith(("}", "]"))
+        hint = " (truncated?)" if truncated else ""
+        raise error(f"{source}: not valid JSON{hint}: {exc.msg} (line {exc.lineno}, column {exc.colno})") from None
+    if json_depth_exceeds(data):
+        raise error(f"{source}: nested too deeply (more than {MAX_JSON_DEPTH} levels of brackets)")
+    return data
+
+
+def read_json(path: str | os.PathLike, what: str, error: type[MultiscopeError] = MultiscopeError):
+    """Read and parse a user's JSON file.
+
+    Returns:
+        The parsed value (any JSON type; the caller checks its layout).
+    Raises:
+        error: as :func:`read_text`, or invalid JSON (with "truncated?" when it ends
+        early), an integer longer than :data:`MAX_INT_DIGITS` digits, or nesting
+        deeper than :data:`MAX_JSON_DEPTH`.
+    """
+    source = os.fspath(path)
+    return parse_json(read_text(path, what, error), source, what, error)
