@@ -46,11 +46,12 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from multiscope import files
 from multiscope.errors import ConfigError, EpisodeError
 
 ARMS = ("tool", "probe")
@@ -64,11 +65,22 @@ MAX_FORCE = 500.0  # N
 MAX_TORQUE = 100.0  # N·m
 MAX_JOINT_ABS = 2 * math.pi  # rad; degrees would exceed it
 MAX_POSITION_ABS = 10.0  # m, for truth points
+#: Plausible standard deviations of a wrist sensor's noise, from the eigenvalues of
+#: ``Sigma_m`` (N and N·m alike): 1e-6 is far below any force-torque sensor's
+#: resolution, and MAX_FORCE is as large as a poke may be.
+MIN_SENSOR_SIGMA = 1e-6
+MAX_SENSOR_SIGMA = MAX_FORCE
 
 
 @dataclass
 class ObjectRef:
-    """Which object an arm holds: a built-in name, or a mesh file (path relative to the episode file)."""
+    """Which object an arm holds: a built-in name, or a mesh file and its scale (metres per unit).
+
+    In a file, ``mesh`` is relative to the episode file's folder (or absolute);
+    :func:`load_episode` makes it absolute and :func:`save_episode` writes it
+    relative to the folder it saves into, so an episode folder can be moved with
+    its meshes.
+    """
 
     name: str
     mesh: str | None = None
@@ -151,13 +163,15 @@ def _plain(value):
     return value
 
 
-def _write_json(data: dict, path: str | Path) -> None:
-    path = Path(path)
-    text = json.dumps(data, indent=1, allow_nan=False, sort_keys=False) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _mesh_relative_to(mesh: str | None, folder: Path) -> str | None:
+    """A mesh path as an episode in ``folder`` stores it: relative to ``folder`` where possible."""
+    if not mesh:
+        return mesh
+    absolute = Path(os.path.abspath(mesh))
+    try:
+        return Path(os.path.relpath(absolute, os.path.abspath(folder))).as_posix()
+    except ValueError:  # another drive (Windows)
+        return str(absolute)
 
 
 def episode_to_dict(ep: Episode) -> dict:
@@ -193,9 +207,11 @@ def save_episode(ep: Episode, path: str | Path) -> None:
     Raises:
         EpisodeError: the episode would not load back (the message names the field).
     """
-    data = episode_to_dict(ep)
+    folder = Path(path).parent
+    objects = {arm: replace(ref, mesh=_mesh_relative_to(ref.mesh, folder)) for arm, ref in ep.objects.items()}
+    data = episode_to_dict(replace(ep, objects=objects))
     episode_from_dict(data, source=Path(path).name)  # refuse to write what cannot be read back
-    _write_json(data, path)
+    files.write_json(path, data)
 
 
 def truth_to_dict(truth: Truth) -> dict:
@@ -222,7 +238,7 @@ def save_truth(truth: Truth, path: str | Path) -> None:
     """Validate and write a truth record to ``path`` as JSON."""
     data = truth_to_dict(truth)
     truth_from_dict(data, source=Path(path).name)
-    _write_json(data, path)
+    files.write_json(path, data)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -254,7 +270,12 @@ class _Checker:
         """A float array of exactly ``shape``; rejects strings, booleans, nulls, NaN and inf."""
         if not _is_numeric_tree(value):
             self.fail(where, f"expected numbers of shape {list(shape)}, got {_short(value)}")
-        arr = np.asarray(value, dtype=float) if isinstance(value, (list, int, float)) else None
+        try:
+            arr = np.asarray(value, dtype=float) if isinstance(value, (list, int, float)) else None
+        except ValueError:  # ragged nesting
+            self.fail(where, f"expected numbers of shape {list(shape)}, got uneven nesting {_short(value)}")
+        except OverflowError:
+            self.fail(where, f"a number too large for a float in {_short(value)}")
         if arr is None or arr.dtype == object:
             self.fail(where, f"expected numbers of shape {list(shape)}, got {_short(value)}")
         if arr.shape != shape:
@@ -269,6 +290,35 @@ class _Checker:
 
     def number(self, value, where: str) -> float:
         return float(self.array(value, where, ()))
+
+
+def _check_covariance(c: _Checker, S: np.ndarray, where: str) -> None:
+    """``Sigma_m`` must be symmetric positive definite, with noise a real sensor could have.
+
+    Its eigenvalues are variances (N^2 or (N·m)^2); their square roots must lie in
+    ``[MIN_SENSOR_SIGMA, MAX_SENSOR_SIGMA]``. A singular matrix, or one of
+    ``1e-300 I`` or ``1e300 I``, would make the whitened wrench infinitely sure or
+    meaningless while the estimate still looked confident.
+    """
+    scale = max(float(np.abs(S).max()), 1e-300)
+    if not np.allclose(S, S.T, rtol=1e-9, atol=1e-12 * scale):
+        c.fail(where, "not symmetric")
+    with np.errstate(all="ignore"):
+        eigenvalues = np.linalg.eigvalsh(0.5 * (S + S.T))
+    if not np.isfinite(eigenvalues).all():
+        c.fail(where, f"entries up to {scale:.3g} are implausibly large for a sensor's noise variance")
+    smallest, largest = float(eigenvalues.min()), float(eigenvalues.max())
+    if smallest < -1e-12 * scale:
+        c.fail(where, f"not positive semi-definite (eigenvalue {smallest:.3g})")
+    if smallest <= 0:
+        c.fail(where, f"singular (smallest eigenvalue {smallest:.3g}): Sigma_m must be positive definite")
+    low, high = math.sqrt(smallest), math.sqrt(largest)
+    if low < MIN_SENSOR_SIGMA:
+        c.fail(where, f"a noise standard deviation of {low:.3g} (N or N·m) is implausibly small "
+                      f"(expected {MIN_SENSOR_SIGMA:g}..{MAX_SENSOR_SIGMA:g}); Sigma_m holds variances, not standard deviations")
+    if high > MAX_SENSOR_SIGMA:
+        c.fail(where, f"a noise standard deviation of {high:.3g} (N or N·m) is implausibly large "
+                      f"(expected {MIN_SENSOR_SIGMA:g}..{MAX_SENSOR_SIGMA:g})")
 
 
 def _is_numeric_tree(value) -> bool:
@@ -287,28 +337,7 @@ def _short(value, limit: int = 40) -> str:
 
 
 def _read_json(path: str | Path, what: str) -> tuple[dict, str]:
-    path = Path(path)
-    source = str(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise EpisodeError(f"{source}: {what} file not found") from None
-    except IsADirectoryError:
-        raise EpisodeError(f"{source}: is a folder, expected a {what} JSON file") from None
-    except UnicodeDecodeError:
-        raise EpisodeError(f"{source}: not a text file (expected {what} JSON)") from None
-    if not text.strip():
-        raise EpisodeError(f"{source}: empty file (expected {what} JSON)")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        stripped = text.rstrip()
-        truncated = exc.pos >= len(stripped) - 1 or not stripped.endswith("}")
-        hint = " (truncated?)" if truncated else ""
-        raise EpisodeError(
-            f"{source}: not valid JSON{hint}: {exc.msg} (line {exc.lineno}, column {exc.colno})"
-        ) from None
-    return data, source
+    return files.read_json(path, what, EpisodeError), str(path)
 
 
 def _check_header(c: _Checker, data, fmt: str) -> None:
@@ -352,7 +381,7 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
         entry = c.get(objects_data, arm, "objects", dict)
         name = c.get(entry, "name", f"objects.{arm}", str)
         mesh = entry.get("mesh")
-        if mesh is not None and not isinstance(mesh, str):
+        if mesh is not None and (not isinstance(mesh, str) or not mesh.strip()):
             c.fail(f"objects.{arm}.mesh", f"expected a path or null, got {_short(mesh)}")
         scale = c.number(entry.get("scale", 1.0), f"objects.{arm}.scale")
         if not scale > 0:
@@ -409,10 +438,7 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
                 if not isinstance(cov, dict):
                     c.fail(f"{where}.sensor_covariance", f"expected an object, got {_short(cov)}")
                 S = c.array(c.get(cov, arm, f"{where}.sensor_covariance"), f, (6, 6))
-                if not np.allclose(S, S.T, rtol=1e-9, atol=1e-15):
-                    c.fail(f, "not symmetric")
-                if np.linalg.eigvalsh(S).min() < -1e-12 * max(1.0, np.abs(S).max()):
-                    c.fail(f, "not positive semi-definite")
+                _check_covariance(c, S, f)
                 covs[arm].append(S)
 
     meta = data.get("meta", {})
@@ -434,13 +460,18 @@ def load_episode(path: str | Path) -> Episode:
     """Read and validate an episode file.
 
     Returns:
-        The :class:`Episode`; arrays are float64.
+        The :class:`Episode`; arrays are float64, mesh paths absolute (a relative one
+        is relative to the episode file's folder).
     Raises:
         EpisodeError: missing, truncated, mistyped, non-finite or implausible content,
         in one line naming the file and the field.
     """
     data, source = _read_json(path, "episode")
-    return episode_from_dict(data, source=source, base_dir=Path(path).parent)
+    episode = episode_from_dict(data, source=source, base_dir=Path(path).parent)
+    folder = Path(os.path.abspath(path)).parent
+    episode.objects = {arm: replace(ref, mesh=os.path.normpath(folder / ref.mesh) if ref.mesh else ref.mesh)
+                       for arm, ref in episode.objects.items()}
+    return episode
 
 
 def truth_from_dict(data, *, source: str = "<truth>") -> Truth:

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscope import files
 from multiscope.errors import ConfigError
 from multiscope.robot.kinematics import SerialChain, xyz_rpy_to_matrix
 
@@ -54,13 +55,22 @@ DEFAULT_CONFIG_PATH = DATA_DIR / "bimanual_panda.json"
 FORMAT = "multiscope.robot"
 VERSION = 1
 ARMS = ("tool", "probe")
+#: An arm's base is at most this far from the world origin (m): a table-top set-up.
+MAX_BASE_DISTANCE = 10.0
+#: E is at most this far from the URDF's ee link (m): it is the centre of the finger pads.
+MAX_EE_TO_E = 1.0
+
+
+def _short(value, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _vec(value, n: int, where: str, field_name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where}: {field_name}: expected {n} numbers, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ConfigError(f"{where}: {field_name}: expected {n} numbers, got {_short(value)}") from None
     if arr.shape != (n,):
         raise ConfigError(f"{where}: {field_name}: expected {n} numbers, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -68,10 +78,14 @@ def _vec(value, n: int, where: str, field_name: str) -> np.ndarray:
     return arr
 
 
-def _pose(value, where: str, field_name: str) -> np.ndarray:
+def _pose(value, where: str, field_name: str, max_distance: float) -> np.ndarray:
+    """A ``{"xyz", "rpy"}`` pose whose translation is at most ``max_distance`` (m) long."""
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: {field_name}: expected {{'xyz': [..], 'rpy': [..]}}, got {value!r}")
+        raise ConfigError(f"{where}: {field_name}: expected {{'xyz': [..], 'rpy': [..]}}, got {_short(value)}")
     xyz = _vec(value.get("xyz", [0, 0, 0]), 3, where, f"{field_name}.xyz")
+    if np.linalg.norm(xyz) > max_distance:
+        raise ConfigError(f"{where}: {field_name}.xyz: {xyz.tolist()} is {np.linalg.norm(xyz):.4g} m away; "
+                          f"expected metres, at most {max_distance:g} m")
     rpy = _vec(value.get("rpy", [0, 0, 0]), 3, where, f"{field_name}.rpy")
     return xyz_rpy_to_matrix(xyz, rpy)
 
@@ -204,7 +218,7 @@ class RobotConfig:
 
 def _resolve_urdf(value, where: str, field_name: str, base_dir: Path | None) -> Path:
     if not isinstance(value, str) or not value:
-        raise ConfigError(f"{where}: {field_name}: expected a URDF path, got {value!r}")
+        raise ConfigError(f"{where}: {field_name}: expected a URDF path, got {_short(value)}")
     path = Path(value)
     candidates = [path] if path.is_absolute() else ([base_dir / path] if base_dir else []) + [DATA_DIR / path]
     for candidate in candidates:
@@ -215,7 +229,7 @@ def _resolve_urdf(value, where: str, field_name: str, base_dir: Path | None) -> 
 
 def _seeds(value, n: int, where: str, field_name: str) -> np.ndarray:
     if not isinstance(value, list):
-        raise ConfigError(f"{where}: {field_name}: expected a list of {n}-vectors, got {value!r}")
+        raise ConfigError(f"{where}: {field_name}: expected a list of {n}-vectors, got {_short(value)}")
     rows = [_vec(v, n, where, f"{field_name}[{i}]") for i, v in enumerate(value)]
     return np.array(rows).reshape(-1, n)
 
@@ -223,27 +237,27 @@ def _seeds(value, n: int, where: str, field_name: str) -> np.ndarray:
 def _arm_from_dict(name: str, d, source: str, base_dir: Path | None) -> ArmConfig:
     prefix = f"arms.{name}"
     if not isinstance(d, dict):
-        raise ConfigError(f"{source}: {prefix}: expected an object, got {d!r}")
+        raise ConfigError(f"{source}: {prefix}: expected an object, got {_short(d)}")
     for key in ("urdf", "base_link", "ee_link", "joint_names", "home"):
         if key not in d:
             raise ConfigError(f"{source}: {prefix}.{key}: missing")
     urdf_path = _resolve_urdf(d["urdf"], source, f"{prefix}.urdf", base_dir)
     joint_names = d["joint_names"]
     if not (isinstance(joint_names, list) and all(isinstance(j, str) for j in joint_names)):
-        raise ConfigError(f"{source}: {prefix}.joint_names: expected a list of names, got {joint_names!r}")
+        raise ConfigError(f"{source}: {prefix}.joint_names: expected a list of names, got {_short(joint_names)}")
     finger_names = d.get("finger_joint_names", [])
     if not (isinstance(finger_names, list) and all(isinstance(j, str) for j in finger_names)):
         raise ConfigError(f"{source}: {prefix}.finger_joint_names: expected a list of names")
     max_width = d.get("max_gripper_width", 0.08)
     if not isinstance(max_width, (int, float)) or not 0 < max_width <= 0.1:
-        raise ConfigError(f"{source}: {prefix}.max_gripper_width: expected metres in (0, 0.1], got {max_width!r}")
+        raise ConfigError(f"{source}: {prefix}.max_gripper_width: expected metres in (0, 0.1], got {_short(max_width)}")
     arm = ArmConfig(
         name=name,
         urdf_path=urdf_path,
         base_link=str(d["base_link"]),
         ee_link=str(d["ee_link"]),
-        W_T_base=_pose(d.get("base_pose_W", {}), source, f"{prefix}.base_pose_W"),
-        ee_T_E=_pose(d.get("ee_T_E", {}), source, f"{prefix}.ee_T_E"),
+        W_T_base=_pose(d.get("base_pose_W", {}), source, f"{prefix}.base_pose_W", MAX_BASE_DISTANCE),
+        ee_T_E=_pose(d.get("ee_T_E", {}), source, f"{prefix}.ee_T_E", MAX_EE_TO_E),
         joint_names=tuple(joint_names),
         finger_joint_names=tuple(finger_names),
         max_gripper_width=float(max_width),
@@ -275,14 +289,7 @@ def load_robot_config(path: str | Path | None = None) -> RobotConfig:
     key = str(path.resolve())
     if key in _CACHE:
         return _CACHE[key]
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: robot config file not found") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    data = files.read_json(path, "robot description", ConfigError)
     config = RobotConfig.from_dict(data, source=path.name, base_dir=path.parent)
     _CACHE[key] = config
     return config
