@@ -6,6 +6,16 @@ and ``load_config`` reads the same keys back from a YAML or JSON file; unknown
 keys and bad values are :class:`~multiscope.errors.ConfigError` naming the file
 and the key.
 
+Every field states its type and range in its annotation, and
+:meth:`EstimatorConfig.validate` checks them with pydantic: a schema library
+rather than hand-written checks, because the rules then sit on the fields they
+govern (a new field cannot be added without saying its range), types are strict
+(``true`` is not a count, ``"1e-3"`` is not a number, ``NaN`` is not a scale),
+and every error names its field, nested ones included (``losses.memory``). The
+config stays a plain dataclass, so the estimator reads it as before. The few
+rules that relate fields to each other are checked after the schema, in
+:func:`_check_relations`.
+
 The paper leaves particle counts, step counts, loss weights, the noise schedule
 and which particle is "the estimate" open; the choices here are documented next
 to each field.
@@ -14,13 +24,48 @@ to each field.
 from __future__ import annotations
 
 import dataclasses
-import json
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import ConfigDict, Field, Strict, TypeAdapter, ValidationError, with_config
 
+from multiscope import files
+from multiscope.episode import MAX_SENSOR_SIGMA, MIN_SENSOR_SIGMA
 from multiscope.errors import ConfigError
+
+#: Seeds are non-negative 64-bit integers (what numpy's generators take and JSON keeps exact).
+MAX_SEED = 2**63 - 1
+#: Particle counts: every tool particle is scored against every probe particle, so the
+#: work and memory grow with the square; 4000 is ~16 million pairs per step.
+MAX_PARTICLES = 4000
+
+def _number(**bounds):
+    """A finite float within ``bounds``; strict: it takes ints (1 is 1.0) but never text or booleans."""
+    return Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds)]
+
+
+def _integer(**bounds):
+    """An int within ``bounds``; strict: never a float, text or a boolean."""
+    return Annotated[int, Strict(), Field(**bounds)]
+
+
+Seed = _integer(ge=0, le=MAX_SEED)
+Count = _integer(ge=1)
+NonNegativeInt = _integer(ge=0)
+Particles = _integer(ge=2, le=MAX_PARTICLES)
+Steps = _integer(ge=1, le=1000)
+Flag = Annotated[bool, Strict()]
+# Scales and weights are bounded to [1e-9, 1e6]: far beyond that the score's
+# exponentials overflow (a contact scale of 1e200 does).
+Positive = _number(ge=1e-9, le=1e6)
+NonNegative = _number(ge=0, le=1e6)
+SensorSigma = _number(ge=MIN_SENSOR_SIGMA, le=MAX_SENSOR_SIGMA)  # N or N·m, as an episode's Sigma_m may state
+NoiseStep = _number(gt=0, le=1.0)  # m for x and z, rad for theta
+Fraction = _number(ge=0, lt=1)
+Noise3 = tuple[NoiseStep, NoiseStep, NoiseStep]
 
 LOSS_NAMES = ("penetration", "contact", "force", "wrench", "memory")
 LOSS_LETTERS = {"P": "penetration", "C": "contact", "F": "force", "W": "wrench", "M": "memory"}
@@ -30,21 +75,23 @@ LOSS_LETTERS = {"P": "penetration", "C": "contact", "F": "force", "W": "wrench",
 class Losses:
     """Which losses enter the pair score (the paper's ablations switch them off)."""
 
-    penetration: bool = True  # L_P, Eq. 1
-    contact: bool = True  # L_C, Eq. 2
-    force: bool = True  # L_F, Eq. 3
-    wrench: bool = True  # L_Gamma, Eq. 5
-    memory: bool = True  # L_M, Eq. 9
+    penetration: Flag = True  # L_P, Eq. 1
+    contact: Flag = True  # L_C, Eq. 2
+    force: Flag = True  # L_F, Eq. 3
+    wrench: Flag = True  # L_Gamma, Eq. 5
+    memory: Flag = True  # L_M, Eq. 9
 
     @classmethod
-    def from_letters(cls, letters: str) -> "Losses":
+    def from_letters(cls, letters: str, where: str = "--losses") -> "Losses":
         """``"P+C+F"`` or ``"PCF"`` or ``"full"`` -> Losses (letters P, C, F, W, M)."""
+        if not isinstance(letters, str):
+            raise ConfigError(f"{where}: expected letters like 'P+C+F' or 'full', got {letters!r}")
         text = letters.strip().upper().replace("+", "").replace(",", "")
         if text == "FULL":
             return cls()
         bad = [c for c in text if c not in LOSS_LETTERS]
         if bad or not text:
-            raise ConfigError(f"--losses {letters!r}: expected letters from P, C, F, W, M (or 'full')")
+            raise ConfigError(f"{where} {letters!r}: expected letters from P, C, F, W, M (or 'full')")
         return cls(**{name: (letter in text) for letter, name in LOSS_LETTERS.items()})
 
     def letters(self) -> str:
@@ -52,63 +99,68 @@ class Losses:
         return "full" if len(on) == len(LOSS_LETTERS) else "+".join(on)
 
 
+@with_config(ConfigDict(extra="forbid"))
 @dataclass
 class EstimatorConfig:
-    """Every constant of CPFGrasp, SCOPE and MultiSCOPE (SI units)."""
+    """Every constant of CPFGrasp, SCOPE and MultiSCOPE (SI units).
 
-    seed: int = 0
+    Each annotation is the field's type and range (see the module docstring);
+    :meth:`validate` checks them and the relations between fields.
+    """
+
+    seed: Seed = 0
 
     # --- particles and steps -------------------------------------------------
-    n_opp: int = 60  # object-pose particles per object (the paper's n_pp)
+    n_opp: Particles = 60  # object-pose particles per object (the paper's n_pp)
     # Each action's first step adds n_opp_search - n_opp fresh prior draws to the carried
-    # n_opp (so the first action starts from those 100 draws alone).
-    n_opp_search: int = 160
-    n_pairs_scored: int = 256  # best cross pairs (by the cheap losses) that also get L_P
-    scope_steps: int = 20  # SCOPE steps per action (N_os), as in SCOPE
-    cpf_steps_first: int = 6  # CPFGrasp steps at the first SCOPE step of an action
-    cpf_steps: int = 2  # warm-started CPFGrasp steps at later SCOPE steps
-    n_face: int = 3  # CLP seeds per segmented face (N_face)
-    clp_init: str = "faces"  # "faces" (Alg. 1) or "random" (the Fig. 11 ablation)
-    n_random_clp: int = 60  # CLPs per OPP when clp_init == "random"
-    clp_motion_radius: float = 0.004  # m, the CLP motion model's neighbourhood
-    top_k_clp: int = 6  # CLPs per OPP used in the pairwise sums of L_C and L_F
+    # n_opp (so the first action starts from those 100 draws alone); none when n_opp_search <= n_opp.
+    n_opp_search: Particles = 160
+    n_pairs_scored: Count = 256  # best cross pairs (by the cheap losses) that also get L_P
+    scope_steps: Steps = 20  # SCOPE steps per action (N_os), as in SCOPE
+    cpf_steps_first: Steps = 6  # CPFGrasp steps at the first SCOPE step of an action
+    cpf_steps: Steps = 2  # warm-started CPFGrasp steps at later SCOPE steps
+    n_face: _integer(ge=1, le=96) = 3  # CLP seeds per segmented face (N_face), of at most 96 CLPs
+    clp_init: Literal["faces", "random"] = "faces"  # "faces" (Alg. 1) or "random" (the Fig. 11 ablation)
+    n_random_clp: Count = 60  # CLPs per OPP when clp_init == "random"
+    clp_motion_radius: _number(gt=0, le=0.1) = 0.004  # m, the CLP motion model's neighbourhood
+    top_k_clp: Count = 6  # CLPs per OPP used in the pairwise sums of L_C and L_F
 
     # --- measurement model --------------------------------------------------
-    mu: float = 0.4  # friction coefficient of the linearised cone (one value, used everywhere)
-    n_fc: int = 8  # friction-cone generators
-    sigma_force: float = 0.05  # N, default Sigma_m when the episode has no sensor covariance
-    sigma_torque: float = 0.004  # N*m
-    kappa: float = 1.0  # CLP weight s_i ~ exp(-kappa * loss_i)
+    mu: _number(ge=0.01, le=10) = 0.4  # friction coefficient of the linearised cone (one value, used everywhere)
+    n_fc: _integer(ge=3, le=64) = 8  # friction-cone generators
+    sigma_force: SensorSigma = 0.05  # N, default Sigma_m when the episode has no sensor covariance
+    sigma_torque: SensorSigma = 0.004  # N*m
+    kappa: Positive = 1.0  # CLP weight s_i ~ exp(-kappa * loss_i)
     # A prior on the friction angle (deg): penalises tangential force as 0.5*(angle/sigma)^2.
     # None reproduces the paper's flat cone; pokes push along the normal, so a prior
     # towards normal forces makes orientations observable. See docs/estimator.md.
-    friction_angle_sigma_deg: float | None = 6.0
+    friction_angle_sigma_deg: _number(gt=0, le=90) | None = 6.0
 
     # --- pair score (Eqs. 1-3, 5, 9): loss / scale, summed ------------------
     losses: Losses = field(default_factory=Losses)
-    eps_pp: int = 2  # points in penetration tolerated (epsilon_pp)
-    scale_penetration: float = 2.0  # points
-    penetration_depth: float = 0.001  # m, a point deeper than this counts as penetrating
-    scale_contact: float = 0.002  # m
-    scale_force: float = 0.3  # N
-    scale_wrench: float = 1.0  # whitened wrench units
-    scale_memory: float = 0.0015  # m
-    n_penetration_points: int = 48  # surface points per object near its contact, for L_P
+    eps_pp: NonNegativeInt = 2  # points in penetration tolerated (epsilon_pp)
+    scale_penetration: Positive = 2.0  # points
+    penetration_depth: _number(ge=0, le=0.1) = 0.001  # m, a point deeper than this counts as penetrating
+    scale_contact: Positive = 0.002  # m
+    scale_force: Positive = 0.3  # N
+    scale_wrench: Positive = 1.0  # whitened wrench units
+    scale_memory: Positive = 0.0015  # m
+    n_penetration_points: Count = 48  # surface points per object near its contact, for L_P
     # Memory of earlier actions: "cloud" is the paper's contact cloud (Eqs. 8-9);
     # "lines" scores each candidate pair against the lines of action measured in
     # earlier actions (exact, see docs/estimator.md); "both" adds the two.
-    memory_mode: str = "lines"
-    line_miss_penalty: float = 10.0  # score units, for a line of action that misses the object
+    memory_mode: Literal["cloud", "lines", "both"] = "lines"
+    line_miss_penalty: NonNegative = 10.0  # score units, for a line of action that misses the object
 
     # --- noise model, divergence, memory ------------------------------------
-    noise_initial: tuple[float, float, float] = (0.004, 0.004, float(np.deg2rad(3.0)))  # x, z (m), theta (rad)
-    noise_final: tuple[float, float, float] = (0.0004, 0.0004, float(np.deg2rad(0.3)))
-    noise_action_decay: float = 0.7  # each later action starts with a smaller noise
-    probe_noise_ratio: float = 0.6  # probe noise relative to the tool's
-    elite_fraction: float = 0.25  # of n_opp: best pairs kept from the previous step (preventing divergence)
-    delta_c: float = 4.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
-    dropout_noise_gain: float = 3.0
-    estimate: str = "weighted_mean"  # "weighted_mean" of the final pairs or "best" pair
+    noise_initial: Noise3 = (0.004, 0.004, float(np.deg2rad(3.0)))  # x, z (m), theta (rad)
+    noise_final: Noise3 = (0.0004, 0.0004, float(np.deg2rad(0.3)))  # each at most noise_initial's
+    noise_action_decay: _number(gt=0, le=1) = 0.7  # each later action starts with a smaller noise
+    probe_noise_ratio: Positive = 0.6  # probe noise relative to the tool's
+    elite_fraction: Fraction = 0.25  # of n_opp: best pairs kept from the previous step (preventing divergence)
+    delta_c: Positive = 4.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
+    dropout_noise_gain: _number(ge=1, le=100) = 3.0  # noise widening after a dropout
+    estimate: Literal["weighted_mean", "best"] = "weighted_mean"  # of the final pairs, or the "best" pair
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -117,71 +169,152 @@ class EstimatorConfig:
         return out
 
     def validate(self, where: str = "config") -> "EstimatorConfig":
-        positive_ints = ("n_opp", "n_pairs_scored", "scope_steps", "cpf_steps_first", "cpf_steps", "n_face", "n_fc", "top_k_clp")
-        for name in positive_ints:
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"{where}: {name} = {value!r}: expected a positive integer")
-        for name in ("mu", "sigma_force", "sigma_torque", "kappa", "clp_motion_radius", "scale_contact", "scale_force",
-                     "scale_wrench", "scale_memory", "scale_penetration", "delta_c"):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ConfigError(f"{where}: {name} = {value!r}: expected a positive number")
-        if self.clp_init not in ("faces", "random"):
-            raise ConfigError(f"{where}: clp_init = {self.clp_init!r}: expected 'faces' or 'random'")
-        if self.memory_mode not in ("cloud", "lines", "both"):
-            raise ConfigError(f"{where}: memory_mode = {self.memory_mode!r}: expected 'cloud', 'lines' or 'both'")
-        if self.estimate not in ("weighted_mean", "best"):
-            raise ConfigError(f"{where}: estimate = {self.estimate!r}: expected 'weighted_mean' or 'best'")
+        """Check every field's type and range and the relations between fields; returns self.
+
+        Raises:
+            ConfigError: one line, ``<where>: <field> = <value>: <what was expected>``.
+        """
+        _validated(dataclasses.asdict(self), where)
         return self
 
 
-def config_from_dict(data: dict, where: str = "config") -> EstimatorConfig:
-    """Build a validated config from plain data (unknown keys are errors)."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping of option names to values")
-    known = {f.name for f in dataclasses.fields(EstimatorConfig)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"{where}: unknown option(s) {', '.join(unknown)}")
-    values = dict(data)
-    if "losses" in values:
-        losses = values["losses"]
-        if isinstance(losses, str):
-            values["losses"] = Losses.from_letters(losses)
-        elif isinstance(losses, dict):
-            bad = sorted(set(losses) - set(LOSS_NAMES))
-            if bad:
-                raise ConfigError(f"{where}: losses: unknown loss(es) {', '.join(bad)}")
-            values["losses"] = Losses(**{k: bool(v) for k, v in losses.items()})
-        else:
-            raise ConfigError(f"{where}: losses: expected letters like 'P+C+F' or a mapping")
-    for key in ("noise_initial", "noise_final"):
-        if key in values:
-            try:
-                values[key] = tuple(float(v) for v in values[key])
-                assert len(values[key]) == 3
-            except (TypeError, ValueError, AssertionError):
-                raise ConfigError(f"{where}: {key}: expected three numbers [x, z, theta]") from None
+@functools.cache
+def _schema() -> TypeAdapter:
+    return TypeAdapter(EstimatorConfig)
+
+
+def _validated(values: dict, where: str) -> EstimatorConfig:
+    """Build an :class:`EstimatorConfig` from plain values through the schema and the relations."""
     try:
-        return EstimatorConfig(**values).validate(where)
-    except TypeError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        config = _schema().validate_python(values)
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc.errors()[0], where)) from None
+    _check_relations(config, where)
+    return config
+
+
+_EXPECTED = {
+    "int_type": "expected an integer",
+    "float_type": "expected a number",
+    "bool_type": "expected true or false",
+    "string_type": "expected text",
+    "finite_number": "expected a finite number",
+    "tuple_type": "expected a list of three numbers [x, z, theta]",
+    "dataclass_type": "expected a mapping",
+    "dataclass_exact_type": "expected a mapping",
+}
+_BOUNDS = {"greater_than": "> {gt}", "greater_than_equal": ">= {ge}", "less_than": "< {lt}", "less_than_equal": "<= {le}"}
+
+
+def _describe(error: dict, where: str) -> str:
+    """One line for a pydantic error: the file, the field path, the value and what was expected."""
+    kind = error.get("type", "")
+    # A union's branch names ("function-after[...]", "none") are pydantic's, not the user's.
+    parts = [p for p in error.get("loc", ()) if not (isinstance(p, str) and (p in ("none", "float") or "[" in p))]
+    name = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts).lstrip(".") or "(top level)"
+    if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        import difflib
+
+        known = LOSS_NAMES if len(parts) > 1 else [f.name for f in dataclasses.fields(EstimatorConfig)]
+        close = difflib.get_close_matches(str(parts[-1]), known, n=1)
+        hint = f"did you mean {close[0]}? " if close else ""
+        return f"{where}: unknown option {name} ({hint}`multiscope config` lists them all)"
+    value = error.get("input")
+    if kind in ("too_short", "too_long") or (kind == "missing" and parts and isinstance(parts[-1], int)):
+        # a noise triple of the wrong length: report the whole field
+        field_parts = parts[:-1] if isinstance(parts[-1], int) else parts
+        name = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in field_parts).lstrip(".")
+        return f"{where}: {name} = {_short(list(value) if isinstance(value, tuple) else value)}: " \
+               "expected three numbers [x, z, theta]"
+    if kind in _BOUNDS:
+        message = "expected " + _BOUNDS[kind].format(**error.get("ctx", {}))
+    else:
+        message = _EXPECTED.get(kind, error.get("msg", "invalid").replace("Input should be", "expected"))
+    hint = ""
+    if isinstance(value, str) and _looks_numeric(value):
+        hint = f" (YAML reads {value} as text: write it with a decimal point, e.g. {_decimal(value)})"
+    return f"{where}: {name} = {_short(value)}: {message}{hint}"
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _decimal(text: str) -> str:
+    """``"1e-3"`` -> ``"1.0e-3"``: the form YAML 1.1 reads as a number."""
+    mantissa, _, exponent = text.lower().partition("e")
+    if "." not in mantissa:
+        mantissa += ".0"
+    return mantissa + (f"e{exponent}" if exponent else "")
+
+
+def _short(value, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _check_relations(config: EstimatorConfig, where: str) -> None:
+    """The rules that tie fields together (the schema checks each field alone)."""
+    if not any(getattr(config.losses, name) for name in LOSS_NAMES):
+        raise ConfigError(f"{where}: losses: every loss is off; the score would ignore the data (keep at least one)")
+    for i, (first, last) in enumerate(zip(config.noise_initial, config.noise_final)):
+        if last > first:
+            raise ConfigError(f"{where}: noise_final[{i}] = {last!r} is larger than noise_initial[{i}] = {first!r}: "
+                              "the noise shrinks over an action, from noise_initial to noise_final")
+    n_elite = max(1, int(round(config.elite_fraction * config.n_opp)))
+    if n_elite >= config.n_opp:
+        raise ConfigError(f"{where}: elite_fraction = {config.elite_fraction!r} keeps all {config.n_opp} particles "
+                          f"(n_opp) unperturbed, so the filter could never move; lower it or raise n_opp")
+
+
+def config_from_dict(data, where: str = "config") -> EstimatorConfig:
+    """Build a validated config from plain data (a YAML or JSON mapping; unknown keys are errors).
+
+    ``losses`` may be letters (``"P+C+F"``, ``"full"``) or a mapping of loss names to
+    booleans; ``noise_initial``/``noise_final`` are lists of three numbers.
+
+    Raises:
+        ConfigError: one line naming ``where``, the key and the problem.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of option names to values, got {type(data).__name__}")
+    bad_keys = [k for k in data if not isinstance(k, str)]
+    if bad_keys:
+        raise ConfigError(f"{where}: option names must be text, got {_short(bad_keys[0])}")
+    values = dict(data)
+    if isinstance(values.get("losses"), str):
+        values["losses"] = dataclasses.asdict(Losses.from_letters(values["losses"], where=f"{where}: losses"))
+    elif "losses" in values and not isinstance(values["losses"], dict):
+        raise ConfigError(f"{where}: losses = {_short(values['losses'])}: expected letters like 'P+C+F' or a mapping")
+    for key in ("noise_initial", "noise_final"):
+        if isinstance(values.get(key), list):
+            values[key] = tuple(values[key])
+    return _validated(values, where)
 
 
 def load_config(path: str | Path) -> EstimatorConfig:
-    """Read an estimator configuration from a YAML or JSON file."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such configuration file")
-    text = path.read_text()
-    try:
-        if path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            import yaml
+    """Read an estimator configuration from a YAML or JSON file (``.json`` is JSON, anything else YAML).
 
+    Raises:
+        ConfigError: the file is missing, a folder, binary, unparsable, or holds a bad value.
+    """
+    source = str(path)
+    text = files.read_text(path, "configuration", ConfigError)
+    if Path(path).suffix.lower() == ".json":
+        data = files.parse_json(text, source, "configuration", ConfigError)
+    else:
+        import yaml
+
+        try:
             data = yaml.safe_load(text)
-    except Exception as exc:  # noqa: BLE001 - any parse failure is the user's file
-        raise ConfigError(f"{path}: cannot parse: {str(exc).splitlines()[0]}") from None
-    return config_from_dict(data or {}, where=str(path))
+        except RecursionError:
+            raise ConfigError(f"{source}: nested too deeply") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{source}: cannot parse YAML: {' '.join(str(exc).split())}") from None
+    if data is None:
+        data = {}
+    return config_from_dict(data, where=source)
