@@ -16,6 +16,7 @@ import numpy as np
 from multiscope.episode import Episode
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
+from multiscope.estimator.inputs import check_estimation_inputs
 from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope, ObjectSetup
 from multiscope.estimator.observations import observations_from_episode
 from multiscope.models import fingers
@@ -24,6 +25,35 @@ from multiscope.prior import DEFAULT_PRIOR, PoseBox
 
 RESULT_FORMAT = "multiscope.estimate"
 RESULT_VERSION = 1
+
+#: The pair score is a sum of losses each divided by its noise-widened scale, so it
+#: grows with every action. On simulated episodes whose data are right (4 tools,
+#: 6 seeds, sensor noise 0, 5 and 8 %) the final score stayed below 9 per action;
+#: on episodes whose wrenches cannot come from the objects (random wrenches, a
+#: flipped torque) it was 20 to 80. Above this many per action, the data fit no
+#: pose well and the result says so.
+MAX_SCORE_PER_ACTION = 20.0
+
+
+def fit_report(estimates: list[ActionEstimate]) -> dict:
+    """How well the final estimate explains the data: ``score``, ``actions``, ``score_per_action``,
+    ``limit_per_action`` (:data:`MAX_SCORE_PER_ACTION`), ``fits`` and, when it does not, ``warning``.
+
+    An infinite final score (no candidate pair was a valid grasp) never fits.
+    """
+    n = len(estimates)
+    score = float(estimates[-1].score) if estimates else float("inf")
+    per_action = score / max(n, 1)
+    fits = bool(np.isfinite(score) and per_action <= MAX_SCORE_PER_ACTION)
+    report = {"score": score if np.isfinite(score) else None, "actions": n,
+              "score_per_action": per_action if np.isfinite(per_action) else None,
+              "limit_per_action": MAX_SCORE_PER_ACTION, "fits": fits}
+    if not fits:
+        shown = f"{per_action:.1f} per action" if np.isfinite(per_action) else "infinite (no valid grasp)"
+        report["warning"] = (f"the data fit no pose well: the final score is {shown}, far above the "
+                             f"{MAX_SCORE_PER_ACTION:g} that the stated sensor noise allows; check the episode's "
+                             "objects, robot description and wrench frames before trusting this estimate")
+    return report
 
 
 def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox) -> ObjectSetup:
@@ -59,9 +89,12 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
 
     Raises:
         ConfigError: ``actions`` empty or out of range for the episode.
+        EpisodeError: the hands are too far apart for the objects to touch
+            (:func:`multiscope.estimator.inputs.check_estimation_inputs`).
     """
     config = (config or EstimatorConfig()).validate()
     prior = prior or DEFAULT_PRIOR
+    check_estimation_inputs(episode, models, source, prior)
     setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm])
               for arm in ARMS}
     observations = observations_from_episode(episode, config, actions=actions, source=source)
@@ -77,16 +110,19 @@ def estimate_to_dict(estimates: list[ActionEstimate], config: EstimatorConfig, a
             "action": int(actions[i]) if actions is not None else i,
             **{arm: {"estimate": est.poses[arm].tolist(), "spread": est.spread[arm].tolist(),
                      "contact_E": est.contact_E[arm].tolist()} for arm in ARMS},
-            "score": est.score,
+            "score": est.score if np.isfinite(est.score) else None,
             "memory_dropout": est.dropped,
             "runtime_s": est.runtime_s,
         })
     final = estimates[-1] if estimates else None
+    fit = fit_report(estimates)
     return {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
         "steps": steps,
         "final": {arm: {"estimate": final.poses[arm].tolist(), "spread": final.spread[arm].tolist()} for arm in ARMS}
         if final else None,
+        "fit": fit,
+        "warnings": [fit["warning"]] if "warning" in fit else [],
         "config": config.to_dict(),
     }
