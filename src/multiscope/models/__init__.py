@@ -15,7 +15,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import os
 import time
 import warnings
 from pathlib import Path
@@ -182,7 +184,7 @@ def load_model(
     }
     key = _cache.build_key(digest, params)
     if use_cache and key in _memo:
-        return _memo[key]
+        return _with_source(_memo[key], spec)
     directory = Path(cache_dir) if cache_dir is not None else _cache.default_cache_dir()
     path = _cache.cache_path(directory, name, key)
 
@@ -206,7 +208,23 @@ def load_model(
                 warnings.warn(f"model cache {path}: cannot write ({exc}); continuing without it", ModelWarning, stacklevel=2)
     if use_cache:
         _memo[key] = model
-    return model
+    return _with_source(model, spec)
+
+
+def _with_source(model: ObjectModel, spec: str | Path) -> ObjectModel:
+    """``model`` named and sourced as the file it was loaded from now: ``name`` its stem,
+    ``info["source"]`` the path as given and ``info["path"]`` that path made absolute.
+
+    A cached model (in memory or on disk) is keyed by the mesh's bytes, so it may
+    have been built from the same file at another path or from another folder;
+    what it records as its source must be where it was found this time.
+    """
+    if model.info.get("source") == "built-in":
+        return model
+    source, path, name = str(spec), os.path.abspath(spec), Path(spec).stem
+    if model.info.get("source") == source and model.info.get("path") == path and model.name == name:
+        return model
+    return dataclasses.replace(model, name=name, info={**model.info, "source": source, "path": path})
 
 
 def _build(name, mesh, info, params, seg_defaults, seg_override, role, fixed_width):

@@ -17,6 +17,7 @@ the same episode, byte for byte, once saved.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -90,7 +91,9 @@ def _object_ref(model: ObjectModel) -> ObjectRef:
     if not source or source == "built-in":
         return ObjectRef(name=model.name)
     scale = info.get("scale", 1.0)
-    return ObjectRef(name=model.name, mesh=str(source), scale=float(scale) if isinstance(scale, (int, float)) else 1.0)
+    # An absolute path: save_episode stores it relative to the episode's own folder.
+    mesh = str(info.get("path") or os.path.abspath(source))
+    return ObjectRef(name=model.name, mesh=mesh, scale=float(scale) if isinstance(scale, (int, float)) else 1.0)
 
 
 def simulate_episode(
