@@ -71,7 +71,8 @@ def render_scene(
     import matplotlib.pyplot as plt
 
     if not 0 <= action < episode.n_actions:
-        raise ConfigError(f"--picture: action {action} out of range (the episode has {episode.n_actions})")
+        raise ConfigError(f"--picture-action {action + 1}: the episode has {episode.n_actions} actions "
+                          f"(choose from 1..{episode.n_actions})")
     robot = robot if robot is not None else episode.robot_config()
     contact_W = truth.contact_points_W[action]
     force_tool_W = truth.forces_W["tool"][action]

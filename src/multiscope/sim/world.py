@@ -33,6 +33,7 @@ from multiscope.errors import ConfigError
 from multiscope.models import fingers
 from multiscope.models.object_model import ObjectModel
 from multiscope.robot.config import RobotConfig, load_robot_config
+from multiscope.sim.shapes import pybullet_mesh
 from multiscope.transforms import invert, pose2d_to_matrix, transform_points
 
 ARMS = ("tool", "probe")
@@ -233,8 +234,8 @@ class SimWorld:
             )
         if arm_name in self.held:
             p.removeBody(self.held[arm_name].body, physicsClientId=self.client)
-        vertices = np.asarray(model.mesh.vertices, dtype=float)
-        indices = np.asarray(model.mesh.faces, dtype=int).reshape(-1)
+        vertices, faces = pybullet_mesh(model.mesh, model.name)  # simplified if over PyBullet's limits
+        indices = faces.reshape(-1)
         rgba = color or ([0.25, 0.45, 0.85, 1.0] if arm_name == "tool" else [0.85, 0.35, 0.2, 1.0])
         visual = p.createVisualShape(
             p.GEOM_MESH, vertices=vertices.tolist(), indices=indices.tolist(), rgbaColor=rgba,
