@@ -148,9 +148,16 @@ def test_estimate_rejects_a_bad_episode(sim_dir, tmp_path, capsys, corrupt, need
 def test_estimate_rejects_a_missing_episode_and_an_unwritable_out(sim_dir, tmp_path, capsys):
     assert _estimate(tmp_path / "nope.json", tmp_path / "R.json") == 2
     _one_line_error(capsys, tmp_path / "nope.json", "not found")
-    bad_out = tmp_path / "no_such_folder" / "R.json"
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    bad_out = a_file / "R.json"
     assert _estimate(sim_dir / "episode.json", bad_out, "--use-actions", "1") == 2
-    _one_line_error(capsys, bad_out, "cannot write")
+    _one_line_error(capsys, bad_out, "is a file, not a folder")
+    assert a_file.read_text() == "not a folder"
+    # A missing folder is created, as for `simulate --out`.
+    new_out = tmp_path / "new_folder" / "R.json"
+    assert _estimate(sim_dir / "episode.json", new_out, "--use-actions", "1") == 0
+    assert json.loads(new_out.read_text())["format"] == "multiscope.estimate"
 
 
 @pytest.fixture(scope="module")

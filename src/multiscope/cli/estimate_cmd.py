@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from multiscope.cli.args import action_count, pose_triple
+from multiscope import files
+from multiscope.cli.args import action_count, noise_fraction, pose_triple, positive_int, seed
+from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
 
@@ -25,50 +29,32 @@ def _index_list(text: str) -> list[int]:
     return values
 
 
-def _add_mesh_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--units", choices=("m", "cm", "mm", "in"),
-                   help="length unit of the mesh file(s) given to --tool/--probe (default m; built-ins are in metres)")
-    p.add_argument("--scale", type=float,
-                   help="multiply the coordinates of the mesh file(s) given to --tool/--probe by S (after --units)")
-
-
-def _load_objects(specs: dict[str, str], args) -> dict:
-    """arm -> ObjectModel for built-in names or mesh files; ``--units``/``--scale`` apply to the mesh files."""
-    from multiscope.models import BUILTIN_TOOLS, load_model
-
-    mesh_units = {"units": args.units, "scale": args.scale}
-    if any(v is not None for v in mesh_units.values()) and all(s in BUILTIN_TOOLS for s in specs.values()):
-        given = ", ".join(f"--{arm} {spec}" for arm, spec in specs.items())
-        verb = "is a built-in" if len(specs) == 1 else "are built-ins"
-        raise ConfigError(f"--units/--scale are for mesh files, but {given} {verb} (already in metres)")
-    return {arm: load_model(spec) if spec in BUILTIN_TOOLS else load_model(spec, **mesh_units)
-            for arm, spec in specs.items()}
-
-
-def _write_json(path: Path, record: dict) -> None:
-    try:
-        Path(path).write_text(json.dumps(record, indent=1))
-    except OSError as exc:
-        raise MultiscopeError(f"{path}: cannot write ({exc.strerror or exc})") from None
-
-
 def _config(args) -> EstimatorConfig:
+    """The configuration file's (or the defaults), with the command line's overrides; validated.
+
+    ``--seed`` overrides the file's ``seed`` only when given. Each override is checked
+    on its own, so an error names the flag.
+    """
     config = load_config(args.config) if getattr(args, "config", None) else EstimatorConfig()
-    if getattr(args, "seed", None) is not None:
-        config.seed = args.seed
-    if getattr(args, "losses", None):
-        config.losses = Losses.from_letters(args.losses)
-    if getattr(args, "particles", None):
-        config.n_opp = args.particles
-    if getattr(args, "clp_init", None):
-        config.clp_init = args.clp_init
-    return config.validate()
+    overrides = (("seed", "--seed", getattr(args, "seed", None)),
+                 ("n_opp", "--particles", getattr(args, "particles", None)),
+                 ("clp_init", "--clp-init", getattr(args, "clp_init", None)))
+    for name, flag, value in overrides:
+        if value is not None:
+            config = dataclasses.replace(config, **{name: value})
+            config.validate(where=flag)
+    losses = getattr(args, "losses", None)
+    if losses is not None:
+        config = dataclasses.replace(config, losses=Losses.from_letters(losses, where="--losses"))
+        config.validate(where="--losses")
+    return config.validate(where=str(args.config) if getattr(args, "config", None) else "config")
 
 
 def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="estimator configuration (YAML or JSON); see docs/estimator.md")
     p.add_argument("--losses", help="losses to use, e.g. P+C+F (letters P, C, F, W, M) or 'full' (default)")
-    p.add_argument("--particles", type=int, help="object-pose particles per object (default from config)")
+    p.add_argument("--particles", type=positive_int,
+                   help="object-pose particles per object, 2 to 4000 (default from the config: 60)")
     p.add_argument("--clp-init", choices=("faces", "random"), help="CLP initialisation (default: faces)")
 
 
@@ -85,11 +71,15 @@ def cmd_trial(args) -> int:
 
     if args.offset is not None and args.random_offset:
         raise ConfigError("--offset and --random-offset: give one or the other")
+    if args.json:
+        files.check_output_file(args.json, "--json")
+    if args.picture:
+        files.check_picture_path(args.picture, "--picture")
     config = _config(args)
-    spec = TrialSpec(tool=args.tool, probe=args.probe, seed=args.seed, offset=args.offset,
+    spec = TrialSpec(tool=args.tool, probe=args.probe, seed=config.seed, offset=args.offset,
                      random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
                      noise=args.noise)
-    print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {args.seed}, noise {100 * args.noise:g}%, "
+    print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {spec.seed}, noise {100 * args.noise:g}%, "
           f"losses {config.losses.letters()}", flush=True)
     print(f"{'action':<8} {'':<18} {'tool cm':>7} {'tool deg':>8} {'probe cm':>9} {'probe deg':>8} {'time s':>7}")
     n_total = len(spec.use_actions) if spec.use_actions else (spec.actions if isinstance(spec.actions, int) else 5)
@@ -97,7 +87,8 @@ def cmd_trial(args) -> int:
     def on_action(i: int, step: dict) -> None:
         _print_step(step, n_total)
 
-    models = _load_objects({"tool": args.tool, "probe": args.probe}, args)
+    _check_simulator()
+    models = load_objects({"tool": args.tool, "probe": args.probe}, args)
     record = run_trial(spec, config, models=models, on_action=on_action)
     truth = record["truth"]
     print("truth  tool  [x, z, θ] = "
@@ -109,7 +100,7 @@ def cmd_trial(args) -> int:
           f"({record['runtime_s']:.1f} s: simulate {record['timing_s']['simulate']:.1f} s, "
           f"estimate {record['timing_s']['estimate']:.1f} s)")
     if args.json:
-        _write_json(args.json, record)
+        files.write_json(args.json, record)
         print(f"wrote {args.json}")
     if args.picture:
         from multiscope.experiments.plots import plot_trial
@@ -119,29 +110,27 @@ def cmd_trial(args) -> int:
     return 0
 
 
+def _check_simulator() -> None:
+    """The simulator is optional: say how to get it before any work."""
+    import importlib.util
+
+    if importlib.util.find_spec("pybullet") is None:  # pragma: no cover - depends on the install
+        raise ConfigError("trial simulates its episode, and the simulator needs PyBullet: pip install 'multiscope[sim]'")
+
+
 def cmd_estimate(args) -> int:
     from multiscope.episode import load_episode
     from multiscope.estimator.api import estimate_episode, estimate_to_dict
-    from multiscope.models import load_model
+    from multiscope.estimator.inputs import episode_models
 
+    files.check_output_file(args.out, "--out")
     episode = load_episode(args.episode)
     config = _config(args)
     overrides = {arm: getattr(args, arm) for arm in ARMS if getattr(args, arm)}
     if (args.units is not None or args.scale is not None) and not overrides:
         raise ConfigError("--units/--scale apply to a mesh file given with --tool/--probe; "
                           f"{args.episode} records its own meshes' scale")
-    models = _load_objects(overrides, args) if overrides else {}
-    for arm in ARMS:
-        ref = episode.objects[arm]
-        if arm in models:
-            continue
-        if ref.mesh:
-            mesh_path = Path(ref.mesh)
-            if not mesh_path.is_absolute():
-                mesh_path = Path(args.episode).parent / mesh_path
-            models[arm] = load_model(str(mesh_path), scale=ref.scale)
-        else:
-            models[arm] = load_model(ref.name)
+    models = episode_models(episode, str(args.episode), load_objects(overrides, args) if overrides else None)
     print(f"{args.episode}: {episode.n_actions} actions, tool {models['tool'].name}, probe {models['probe'].name}")
 
     def on_action(i, est):
@@ -154,7 +143,9 @@ def cmd_estimate(args) -> int:
                                     source=str(args.episode))
     record = estimate_to_dict(estimates, config, args.use_actions)
     record["episode"] = str(args.episode)
-    _write_json(args.out, record)
+    files.write_json(args.out, record)
+    for warning in record["warnings"]:
+        print(f"multiscope estimate: warning: {warning}", file=sys.stderr)
     print(f"wrote {args.out}")
     return 0
 
@@ -163,16 +154,17 @@ def cmd_evaluate(args) -> int:
     from multiscope.episode import load_truth
     from multiscope.experiments.evaluate import pose_errors
 
-    try:
-        result = json.loads(Path(args.result).read_text())
-    except FileNotFoundError:
-        raise MultiscopeError(f"{args.result}: no such result file") from None
-    except json.JSONDecodeError as exc:
-        raise MultiscopeError(f"{args.result}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    if args.json:
+        files.check_output_file(args.json, "--json")
+    if not Path(args.result).exists():
+        raise MultiscopeError(f"{args.result}: no such result file")
+    result = files.read_json(args.result, "estimate result")
     if not isinstance(result, dict) or result.get("format") != "multiscope.estimate" \
             or not isinstance(result.get("steps"), list):
         raise MultiscopeError(f"{args.result}: format: expected a multiscope.estimate result "
                               "(from `multiscope estimate`)")
+    if not result["steps"]:
+        raise MultiscopeError(f"{args.result}: steps: empty (the result holds no estimate)")
     truth = load_truth(args.truth)
     rows = []
     for i, step in enumerate(result["steps"]):
@@ -187,7 +179,8 @@ def cmd_evaluate(args) -> int:
         print(f"{row['action'] + 1:<7} {row['tool']['trans_err_cm']:8.2f} {row['tool']['rot_err_deg']:+9.2f} "
               f"{row['probe']['trans_err_cm']:9.2f} {row['probe']['rot_err_deg']:+9.2f}")
     if args.json:
-        _write_json(args.json, {"steps": rows, "final": rows[-1] if rows else None})
+        files.write_json(args.json, {"steps": rows, "final": rows[-1]})
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -214,14 +207,13 @@ def _result_pose(step: dict, arm: str, where: str) -> np.ndarray:
 def cmd_config(args) -> int:
     import yaml
 
+    if args.out:
+        files.check_output_file(args.out, "--out")
     config = load_config(args.config) if args.config else EstimatorConfig()
     text = ("# multiscope estimator configuration (SI units); every key is documented in docs/estimator.md\n"
             + yaml.safe_dump(config.to_dict(), sort_keys=False))
     if args.out:
-        try:
-            Path(args.out).write_text(text)
-        except OSError as exc:
-            raise MultiscopeError(f"{args.out}: cannot write ({exc.strerror})") from None
+        files.write_text(args.out, text)
         print(f"wrote {args.out}")
     else:
         print(text, end="")
@@ -236,15 +228,17 @@ def register(subparsers) -> None:
                               "`multiscope trial --tool my_tool.stl --units mm --actions 5 --seed 1`.")
     p.add_argument("--tool", default="wrench", help="built-in tool name or mesh file (default: wrench)")
     p.add_argument("--probe", default="probe", help="built-in probe name or mesh file (default: probe)")
-    p.add_argument("--seed", type=int, default=0, help="seed for the simulation and the estimator (default 0)")
+    p.add_argument("--seed", type=seed,
+                   help="seed for the simulation and the estimator (default: the config's seed, 0)")
     p.add_argument("--offset", type=pose_triple, help="the tool's true in-hand offset x,z,theta (m, m, rad)")
     p.add_argument("--random-offset", action="store_true", help="draw both true offsets from the whole prior")
     p.add_argument("--actions", type=action_count, default="named", help="'named' (the tool's 5) or N random actions")
     p.add_argument("--use-actions", type=_index_list, help="give the estimator only these actions, e.g. 1 or 1,3,5")
-    p.add_argument("--noise", type=float, default=0.0, help="wrench noise as a fraction of |F| and |T| (e.g. 0.05)")
+    p.add_argument("--noise", type=noise_fraction, default=0.0,
+                   help="wrench noise as a fraction of |F| and |T|, in [0, 1) (e.g. 0.05)")
     p.add_argument("--json", type=Path, help="write the trial record here")
     p.add_argument("--picture", type=Path, help="write the error picture (PNG) here")
-    _add_mesh_options(p)
+    add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_trial)
 
@@ -254,9 +248,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, help="result JSON to write")
     p.add_argument("--tool", help="override the episode's tool model (name or mesh)")
     p.add_argument("--probe", help="override the episode's probe model (name or mesh)")
-    p.add_argument("--seed", type=int, default=0, help="estimator seed (default 0)")
+    p.add_argument("--seed", type=seed, help="estimator seed (default: the config's seed, 0)")
     p.add_argument("--use-actions", type=_index_list, help="use only these actions, e.g. 1,3,5")
-    _add_mesh_options(p)
+    add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_estimate)
 

@@ -8,6 +8,8 @@ import sys
 
 import numpy as np
 
+from multiscope import files
+from multiscope.cli.args import finite_float, positive_float, seed
 from multiscope.errors import ConfigError
 
 
@@ -32,7 +34,7 @@ def register(subparsers) -> None:
     s.add_argument("--eps", type=float, metavar="E", help="DBSCAN radius in metres, e.g. 0.004 (default: per tool)")
     s.add_argument("--min-samples", type=int, metavar="M", help="DBSCAN core-point count (default: per tool)")
     add_mesh_arguments(s)
-    s.add_argument("--seed", type=int, default=0, help="sampling and K-Means seed (default 0)")
+    s.add_argument("--seed", type=seed, default=0, help="sampling and K-Means seed (default 0)")
     s.add_argument("--picture", metavar="PNG", help="write a picture like the paper's Fig. 4")
     s.add_argument("--json", action="store_true", help="print JSON instead of text")
     s.set_defaults(func=run_segment)
@@ -40,10 +42,10 @@ def register(subparsers) -> None:
 
 def add_mesh_arguments(parser: argparse.ArgumentParser) -> None:
     """``--scale``, ``--units`` and ``--grasp-point`` for commands that take a mesh file."""
-    parser.add_argument("--scale", type=float, help="multiply the mesh's coordinates by S (after --units)")
+    parser.add_argument("--scale", type=positive_float, help="multiply the mesh's coordinates by S (after --units)")
     parser.add_argument("--units", choices=("m", "cm", "mm", "in"), help="the mesh file's length unit (default m)")
     parser.add_argument(
-        "--grasp-point", type=float, nargs=3, metavar=("X", "Y", "Z"),
+        "--grasp-point", type=finite_float, nargs=3, metavar=("X", "Y", "Z"),
         help="grasp point in metres in the mesh's frame after scaling; becomes the origin",
     )
 
@@ -84,6 +86,8 @@ def _tool_rows() -> list[dict]:
 
 
 def run_tools(args: argparse.Namespace) -> int:
+    if args.picture:
+        files.check_picture_path(args.picture, "--picture")
     rows = _tool_rows()
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
@@ -104,9 +108,10 @@ def run_tools(args: argparse.Namespace) -> int:
 
 
 def run_segment(args: argparse.Namespace) -> int:
-    from multiscope.models import load_model
     from multiscope.models.segmentation import segment_details
 
+    if args.picture:
+        files.check_picture_path(args.picture, "--picture")
     if args.clusters is not None and args.clusters < 1:
         raise ConfigError(f"--clusters {args.clusters}: expected a positive integer")
     if args.eps is not None and not args.eps > 0:

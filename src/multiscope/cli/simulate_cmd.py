@@ -9,12 +9,13 @@ Examples::
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from multiscope.cli.args import action_count, pose_triple
+from multiscope import files
+from multiscope.cli.args import action_count, noise_fraction, pose_triple, positive_int, seed
+from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError
 
 ARMS = ("tool", "probe")
@@ -22,7 +23,6 @@ ARMS = ("tool", "probe")
 
 def cmd_simulate(args) -> int:
     from multiscope.episode import save_episode, save_truth
-    from multiscope.models import load_model
 
     try:
         from multiscope.sim.simulate import simulate_episode
@@ -31,17 +31,23 @@ def cmd_simulate(args) -> int:
 
     if args.offset is not None and args.random_offset:
         raise ConfigError("--offset and --random-offset: give one or the other")
-    if not 0.0 <= args.noise < 1.0:
-        raise ConfigError(f"--noise: expected a fraction in [0, 1) such as 0.05, got {args.noise}")
-    tool = load_model(args.tool)
-    probe = load_model(args.probe)
+    out = files.check_output_dir(args.out, "--out")
+    for name in ("episode.json", "truth.json"):
+        files.check_output_file(out / name, "--out")
+    if args.picture:
+        files.check_picture_path(args.picture, "--picture")
+    if isinstance(args.actions, int) and args.picture_action > args.actions:
+        raise ConfigError(f"--picture-action {args.picture_action}: the episode will have {args.actions} actions")
+    models = load_objects({"tool": args.tool, "probe": args.probe}, args)
+    tool, probe = models["tool"], models["probe"]
     episode, truth = simulate_episode(
         tool, probe,
         tool_offset=args.offset, probe_offset=args.probe_offset, random_offset=args.random_offset,
         actions=args.actions, noise=args.noise, seed=args.seed,
     )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.picture and args.picture_action > episode.n_actions:
+        raise ConfigError(f"--picture-action {args.picture_action}: the episode has {episode.n_actions} actions "
+                          f"(choose from 1..{episode.n_actions}); nothing was written")
     save_episode(episode, out / "episode.json")
     save_truth(truth, out / "truth.json")
 
@@ -67,8 +73,18 @@ def cmd_simulate(args) -> int:
 
 def cmd_inspect(args) -> int:
     from multiscope.episode import load_episode, load_truth
+    from multiscope.estimator.inputs import check_estimation_inputs, episode_models
 
     episode = load_episode(args.episode)
+    if args.truth:
+        truth = load_truth(args.truth)
+        if truth.n_actions != episode.n_actions:
+            raise ConfigError(
+                f"{args.truth}: {truth.n_actions} actions but {args.episode} has {episode.n_actions}"
+            )
+    # Everything `estimate` will need: the objects resolve, and the hands are close enough to touch.
+    models = episode_models(episode, str(args.episode))
+    check_estimation_inputs(episode, models, str(args.episode))
     print(f"{args.episode}: valid episode, {episode.n_actions} actions, source {episode.source}")
     for arm in ARMS:
         ref = episode.objects[arm]
@@ -81,12 +97,8 @@ def cmd_inspect(args) -> int:
             parts.append(f"{arm} |F| {np.linalg.norm(g[:3]):.3f} N |T| {np.linalg.norm(g[3:]):.4f} N·m")
         print(f"  action {i + 1}: " + ", ".join(parts))
     if args.truth:
-        truth = load_truth(args.truth)
-        if truth.n_actions != episode.n_actions:
-            raise ConfigError(
-                f"{args.truth}: {truth.n_actions} actions but {args.episode} has {episode.n_actions}"
-            )
         print(f"{args.truth}: valid truth")
+    print(f"ready for `multiscope estimate {args.episode}`")
     return 0
 
 
@@ -108,18 +120,21 @@ def register(subparsers) -> None:
                    help="draw the offsets not given from the whole prior (valid grasps only)")
     p.add_argument("--actions", type=action_count, default="named",
                    help="'named' (the tool's 5 named pokes, default) or N seeded random reachable pokes")
-    p.add_argument("--noise", type=float, default=0.0,
-                   help="wrench noise: sigma = this fraction of |F| and of |T| per action (e.g. 0.05)")
-    p.add_argument("--seed", type=int, required=True, help="seed for offsets, random actions and noise")
+    p.add_argument("--noise", type=noise_fraction, default=0.0,
+                   help="wrench noise: sigma = this fraction of |F| and of |T| per action, in [0, 1) (e.g. 0.05)")
+    p.add_argument("--seed", type=seed, required=True, help="seed for offsets, random actions and noise (>= 0)")
     p.add_argument("--out", type=Path, required=True, help="folder to write episode.json and truth.json into")
     p.add_argument("--picture", type=Path, help="also render the scene at a contact to this PNG")
-    p.add_argument("--picture-action", type=int, default=1, help="which action the picture shows (1-based)")
+    p.add_argument("--picture-action", type=positive_int, default=1, help="which action the picture shows (1-based)")
+    add_mesh_options(p)
     p.set_defaults(func=cmd_simulate)
 
     p = subparsers.add_parser(
         "inspect",
         help="validate an episode (and truth) file and summarise it",
-        description="Load and validate an episode file (shapes, units, finiteness); exit 2 with the bad field if not.",
+        description="Load and validate an episode file (shapes, units, finiteness, a plausible sensor covariance) "
+                    "and check all that `estimate` needs (its objects load, the hands can touch); exit 2 with the bad "
+                    "field if not.",
     )
     p.add_argument("episode", type=Path, help="episode.json")
     p.add_argument("--truth", type=Path, help="its truth.json, to validate too")
