@@ -129,8 +129,9 @@ def check_picture_path(path: str | os.PathLike, flag: str = "--picture") -> Path
     formats = picture_formats()
     if suffix not in formats:
         got = f"extension .{suffix}" if suffix else "no extension"
-        raise OutputError(f"{flag} {os.fspath(path)}: {got}; expected a picture file ending in "
-                          f".png (or .{', .'.join(f for f in formats if f != 'png')})")
+        others = ", ".join(f".{f}" for f in ("pdf", "svg", "jpg") if f in formats)
+        raise OutputError(f"{flag} {os.fspath(path)}: {got}; expected a picture file name ending in .png "
+                          f"(or {others}, or another format matplotlib writes)")
     return target
 
 

@@ -55,6 +55,19 @@ def positive_int(text: str) -> int:
     return value
 
 
+def particle_count(text: str) -> int:
+    """Object-pose particles per object: 2 to :data:`multiscope.estimator.config.MAX_PARTICLES`."""
+    from multiscope.estimator.config import MAX_PARTICLES
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 2 to {MAX_PARTICLES}, got {text!r}") from None
+    if not 2 <= value <= MAX_PARTICLES:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 2 to {MAX_PARTICLES}, got {value}")
+    return value
+
+
 def noise_fraction(text: str) -> float:
     """A wrench-noise fraction in ``[0, 1)`` (0.05 is 5 %)."""
     try:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
-from multiscope.cli.args import action_count, noise_fraction, pose_triple, positive_int, seed
+from multiscope.cli.args import action_count, noise_fraction, particle_count, pose_triple, seed
 from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
@@ -53,7 +53,7 @@ def _config(args) -> EstimatorConfig:
 def _add_estimator_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="estimator configuration (YAML or JSON); see docs/estimator.md")
     p.add_argument("--losses", help="losses to use, e.g. P+C+F (letters P, C, F, W, M) or 'full' (default)")
-    p.add_argument("--particles", type=positive_int,
+    p.add_argument("--particles", type=particle_count,
                    help="object-pose particles per object, 2 to 4000 (default from the config: 60)")
     p.add_argument("--clp-init", choices=("faces", "random"), help="CLP initialisation (default: faces)")
 
@@ -236,8 +236,8 @@ def register(subparsers) -> None:
     p.add_argument("--use-actions", type=_index_list, help="give the estimator only these actions, e.g. 1 or 1,3,5")
     p.add_argument("--noise", type=noise_fraction, default=0.0,
                    help="wrench noise as a fraction of |F| and |T|, in [0, 1) (e.g. 0.05)")
-    p.add_argument("--json", type=Path, help="write the trial record here")
-    p.add_argument("--picture", type=Path, help="write the error picture (PNG) here")
+    p.add_argument("--json", help="write the trial record here")
+    p.add_argument("--picture", help="write the error picture (PNG) here")
     add_mesh_options(p)
     _add_estimator_options(p)
     p.set_defaults(func=cmd_trial)
@@ -245,7 +245,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("estimate", help="estimate both in-hand poses from an episode file",
                               description="Run MultiSCOPE on an episode (simulated or recorded).")
     p.add_argument("episode", type=Path, help="episode.json")
-    p.add_argument("--out", type=Path, required=True, help="result JSON to write")
+    p.add_argument("--out", required=True, help="result JSON to write")
     p.add_argument("--tool", help="override the episode's tool model (name or mesh)")
     p.add_argument("--probe", help="override the episode's probe model (name or mesh)")
     p.add_argument("--seed", type=seed, help="estimator seed (default: the config's seed, 0)")
@@ -258,12 +258,12 @@ def register(subparsers) -> None:
                               description="Print the full estimator configuration as YAML, to edit and pass back "
                                           "with --config.")
     p.add_argument("--config", type=Path, help="validate and print this file's configuration instead of the defaults")
-    p.add_argument("--out", type=Path, help="write it here instead of printing it")
+    p.add_argument("--out", help="write it here instead of printing it")
     p.set_defaults(func=cmd_config)
 
     p = subparsers.add_parser("evaluate", help="compare an estimate with a truth file",
                               description="Errors of a result (from `multiscope estimate`) against truth.json.")
     p.add_argument("result", type=Path)
     p.add_argument("truth", type=Path)
-    p.add_argument("--json", type=Path, help="write the errors as JSON")
+    p.add_argument("--json", help="write the errors as JSON")
     p.set_defaults(func=cmd_evaluate)

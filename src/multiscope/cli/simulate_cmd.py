@@ -123,8 +123,8 @@ def register(subparsers) -> None:
     p.add_argument("--noise", type=noise_fraction, default=0.0,
                    help="wrench noise: sigma = this fraction of |F| and of |T| per action, in [0, 1) (e.g. 0.05)")
     p.add_argument("--seed", type=seed, required=True, help="seed for offsets, random actions and noise (>= 0)")
-    p.add_argument("--out", type=Path, required=True, help="folder to write episode.json and truth.json into")
-    p.add_argument("--picture", type=Path, help="also render the scene at a contact to this PNG")
+    p.add_argument("--out", required=True, help="folder to write episode.json and truth.json into")
+    p.add_argument("--picture", help="also render the scene at a contact to this PNG")
     p.add_argument("--picture-action", type=positive_int, default=1, help="which action the picture shows (1-based)")
     add_mesh_options(p)
     p.set_defaults(func=cmd_simulate)
