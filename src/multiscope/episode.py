@@ -426,7 +426,8 @@ def episode_from_dict(data, *, source: str = "<episode>", base_dir: Path | None 
 
             f = f"{where}.wrench.{arm}"
             g = c.array(c.get(wr, arm, f"{where}.wrench"), f, (6,))
-            force, torque = np.linalg.norm(g[:3]), np.linalg.norm(g[3:])
+            with np.errstate(over="ignore"):  # 1e300 N: an infinite norm, refused just below
+                force, torque = np.linalg.norm(g[:3]), np.linalg.norm(g[3:])
             if force > MAX_FORCE:
                 c.fail(f, f"|F| = {force:.4g} exceeds {MAX_FORCE} N: forces must be newtons (not mN)")
             if torque > MAX_TORQUE:

@@ -232,7 +232,10 @@ def _describe(error: dict, where: str) -> str:
         message = _EXPECTED.get(kind, error.get("msg", "invalid").replace("Input should be", "expected"))
     hint = ""
     if isinstance(value, str) and _looks_numeric(value):
-        hint = f" (YAML reads {value} as text: write it with a decimal point, e.g. {_decimal(value)})"
+        if kind == "float_type" and "e" in value.lower():
+            hint = f" (YAML reads {value} as text; write {_yaml_float(value)}: a decimal point, and a sign in the exponent)"
+        else:
+            hint = " (a number in quotes is text: remove the quotes)"
     return f"{where}: {name} = {_short(value)}: {message}{hint}"
 
 
@@ -244,11 +247,13 @@ def _looks_numeric(text: str) -> bool:
     return True
 
 
-def _decimal(text: str) -> str:
-    """``"1e-3"`` -> ``"1.0e-3"``: the form YAML 1.1 reads as a number."""
-    mantissa, _, exponent = text.lower().partition("e")
+def _yaml_float(text: str) -> str:
+    """``"1e-3"`` -> ``"1.0e-3"``, ``"1e5"`` -> ``"1.0e+5"``: the form YAML 1.1 reads as a number."""
+    mantissa, _, exponent = text.strip().lower().partition("e")
     if "." not in mantissa:
         mantissa += ".0"
+    if exponent and exponent[0] not in "+-":
+        exponent = "+" + exponent
     return mantissa + (f"e{exponent}" if exponent else "")
 
 

@@ -83,8 +83,10 @@ def _pose(value, where: str, field_name: str, max_distance: float) -> np.ndarray
     if not isinstance(value, dict):
         raise ConfigError(f"{where}: {field_name}: expected {{'xyz': [..], 'rpy': [..]}}, got {_short(value)}")
     xyz = _vec(value.get("xyz", [0, 0, 0]), 3, where, f"{field_name}.xyz")
-    if np.linalg.norm(xyz) > max_distance:
-        raise ConfigError(f"{where}: {field_name}.xyz: {xyz.tolist()} is {np.linalg.norm(xyz):.4g} m away; "
+    with np.errstate(over="ignore"):  # 1e300 m is an infinite distance, refused all the same
+        distance = float(np.linalg.norm(xyz))
+    if distance > max_distance:
+        raise ConfigError(f"{where}: {field_name}.xyz: {xyz.tolist()} is {distance:.4g} m away; "
                           f"expected metres, at most {max_distance:g} m")
     rpy = _vec(value.get("rpy", [0, 0, 0]), 3, where, f"{field_name}.rpy")
     return xyz_rpy_to_matrix(xyz, rpy)
