@@ -91,6 +91,24 @@ def test_simulate_out_that_cannot_be_a_folder(tmp_path, capsys):
     assert snapshot(tmp_path) == {pathlib.Path("results"): b"earlier results\n"}
 
 
+def test_an_output_never_overwrites_an_input(episode_dir, tmp_path, capsys):
+    episode = tmp_path / "episode.json"
+    episode.write_bytes((episode_dir / "episode.json").read_bytes())
+    before = snapshot(tmp_path)
+    for alias in (episode, tmp_path / "." / "episode.json"):
+        code, out, err = run(capsys, "estimate", episode, "--out", alias)
+        assert_user_error((code, out, err), f"--out {alias}", "the same file as the episode it reads")
+    truth = episode_dir / "truth.json"
+    assert_user_error(run(capsys, "evaluate", episode, truth, "--json", episode), "--json", "the result it reads")
+    assert snapshot(tmp_path) == before
+
+
+def test_a_huge_number_of_actions_is_refused_not_a_hang(tmp_path, capsys):
+    assert_user_error(run(capsys, "simulate", "--seed", "1", "--actions", "1000000", "--out", tmp_path / "ep"),
+                      "--actions", "1 to 100 actions", "1000000")
+    assert_user_error(run(capsys, "trial", "--actions", "0"), "--actions", "got 0")
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
 def test_simulate_out_in_proc_is_refused_before_simulating(capsys):
     pytest.importorskip("pybullet")

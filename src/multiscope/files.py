@@ -92,6 +92,21 @@ def check_output_file(path: str | os.PathLike, flag: str | None = None) -> Path:
     return target
 
 
+def check_distinct(output: str | os.PathLike, inputs: dict[str, str | os.PathLike], flag: str) -> None:
+    """Refuse an output path that is also an input, or another output (``estimate ep.json --out ep.json``).
+
+    Args:
+        output: the output file; inputs: what each other file is (``"the episode it reads"``) -> its path
+            (None: not given).
+    Raises:
+        OutputError: naming the flag, the path and which input it would overwrite.
+    """
+    target = os.path.realpath(output)
+    for what, path in inputs.items():
+        if path is not None and os.path.realpath(path) == target:
+            raise OutputError(f"{flag} {os.fspath(output)}: the same file as {what}; give it a file of its own")
+
+
 def check_output_dir(path: str | os.PathLike, flag: str | None = None) -> Path:
     """Check that ``path`` is, or can be made, a writable folder (before any long work).
 

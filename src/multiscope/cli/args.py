@@ -6,6 +6,10 @@ import argparse
 
 import numpy as np
 
+#: Random pokes per episode: each is an IK search, and the estimator's memory grows with every one
+#: (the paper uses 5).
+MAX_ACTIONS = 100
+
 
 def pose_triple(text: str) -> tuple[float, float, float]:
     """``"x,z,theta"`` (m, m, rad) -> a tuple of three finite floats."""
@@ -19,15 +23,15 @@ def pose_triple(text: str) -> tuple[float, float, float]:
 
 
 def action_count(text: str) -> str | int:
-    """``"named"`` or a positive number of random actions."""
+    """``"named"`` or a number of random actions, 1 to :data:`MAX_ACTIONS`."""
     if text == "named":
         return "named"
     try:
         n = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected 'named' or a number of random actions, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1 action, got {n}")
+    if not 1 <= n <= MAX_ACTIONS:
+        raise argparse.ArgumentTypeError(f"expected 1 to {MAX_ACTIONS} actions, got {n}")
     return n
 
 

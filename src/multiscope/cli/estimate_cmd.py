@@ -73,8 +73,12 @@ def cmd_trial(args) -> int:
         raise ConfigError("--offset and --random-offset: give one or the other")
     if args.json:
         files.check_output_file(args.json, "--json")
+        files.check_distinct(args.json, {"the configuration": args.config, "the tool mesh": args.tool,
+                                        "the probe mesh": args.probe}, "--json")
     if args.picture:
         files.check_picture_path(args.picture, "--picture")
+        files.check_distinct(args.picture, {"the --json record": args.json, "the configuration": args.config},
+                            "--picture")
     config = _config(args)
     spec = TrialSpec(tool=args.tool, probe=args.probe, seed=config.seed, offset=args.offset,
                      random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
@@ -124,6 +128,8 @@ def cmd_estimate(args) -> int:
     from multiscope.estimator.inputs import episode_models
 
     files.check_output_file(args.out, "--out")
+    files.check_distinct(args.out, {"the episode it reads": args.episode, "the configuration": args.config,
+                                   "the tool mesh": args.tool, "the probe mesh": args.probe}, "--out")
     episode = load_episode(args.episode)
     config = _config(args)
     overrides = {arm: getattr(args, arm) for arm in ARMS if getattr(args, arm)}
@@ -156,6 +162,7 @@ def cmd_evaluate(args) -> int:
 
     if args.json:
         files.check_output_file(args.json, "--json")
+        files.check_distinct(args.json, {"the result it reads": args.result, "the truth": args.truth}, "--json")
     if not Path(args.result).exists():
         raise MultiscopeError(f"{args.result}: no such result file")
     result = files.read_json(args.result, "estimate result")
