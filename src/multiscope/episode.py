@@ -34,7 +34,9 @@ Truth file (``save_truth`` / ``load_truth``)::
     }
 
 Loading validates shapes, units (gripper width in metres, 0..0.1; wrenches in N
-and N·m, not mN), finiteness and joint counts; any problem raises
+and N·m, not mN), finiteness, joint counts and a plausible ``Sigma_m`` (positive
+definite, noise standard deviations in ``MIN_SENSOR_SIGMA..MAX_SENSOR_SIGMA``);
+mesh paths are relative to the episode file's folder. Any problem raises
 :class:`multiscope.errors.EpisodeError` with one line naming the file and the
 field, e.g. ``episode.json: actions[2].wrench.tool: NaN``. Files are written with
 Python's shortest round-trip float repr, so a save/load round trip is lossless and

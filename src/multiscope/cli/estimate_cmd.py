@@ -69,6 +69,7 @@ def _print_step(step: dict, n_total: int) -> None:
 def cmd_trial(args) -> int:
     from multiscope.experiments.trial import TrialSpec, run_trial
 
+    _check_simulator()
     if args.offset is not None and args.random_offset:
         raise ConfigError("--offset and --random-offset: give one or the other")
     if args.json:
@@ -91,7 +92,6 @@ def cmd_trial(args) -> int:
     def on_action(i: int, step: dict) -> None:
         _print_step(step, n_total)
 
-    _check_simulator()
     models = load_objects({"tool": args.tool, "probe": args.probe}, args)
     record = run_trial(spec, config, models=models, on_action=on_action)
     truth = record["truth"]

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field, Strict, TypeAdapter, ValidationError, with_config
+from pydantic import BeforeValidator, ConfigDict, Field, Strict, TypeAdapter, ValidationError, with_config
 
 from multiscope import files
 from multiscope.episode import MAX_SENSOR_SIGMA, MIN_SENSOR_SIGMA
@@ -42,14 +42,23 @@ MAX_SEED = 2**63 - 1
 #: work and memory grow with the square; 4000 is ~16 million pairs per step.
 MAX_PARTICLES = 4000
 
+def _from_numpy(value):
+    """numpy scalars (``np.int64(16)``, ``np.float32(0.4)``) as the Python numbers they stand for."""
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
+
+
 def _number(**bounds):
     """A finite float within ``bounds``; strict: it takes ints (1 is 1.0) but never text or booleans."""
-    return Annotated[float, Strict(), Field(allow_inf_nan=False, **bounds)]
+    return Annotated[float, BeforeValidator(_from_numpy), Strict(), Field(allow_inf_nan=False, **bounds)]
 
 
 def _integer(**bounds):
     """An int within ``bounds``; strict: never a float, text or a boolean."""
-    return Annotated[int, Strict(), Field(**bounds)]
+    return Annotated[int, BeforeValidator(_from_numpy), Strict(), Field(**bounds)]
 
 
 Seed = _integer(ge=0, le=MAX_SEED)
