@@ -235,7 +235,9 @@ def _describe(error: dict, where: str) -> str:
         name = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in field_parts).lstrip(".")
         return f"{where}: {name} = {_short(list(value) if isinstance(value, tuple) else value)}: " \
                "expected three numbers [x, z, theta]"
-    if kind in _BOUNDS:
+    if isinstance(value, float) and not np.isfinite(value):
+        message = "expected a finite number"
+    elif kind in _BOUNDS:
         message = "expected " + _BOUNDS[kind].format(**error.get("ctx", {}))
     else:
         message = _EXPECTED.get(kind, error.get("msg", "invalid").replace("Input should be", "expected"))
