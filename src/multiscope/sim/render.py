@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from multiscope.sim._pybullet import p
 
+from multiscope import files
 from multiscope.episode import Episode, Truth
 from multiscope.errors import ConfigError
 from multiscope.models.object_model import ObjectModel
@@ -70,7 +71,8 @@ def render_scene(
     import matplotlib.pyplot as plt
 
     if not 0 <= action < episode.n_actions:
-        raise ConfigError(f"--picture: action {action} out of range (the episode has {episode.n_actions})")
+        raise ConfigError(f"--picture-action {action + 1}: the episode has {episode.n_actions} actions "
+                          f"(choose from 1..{episode.n_actions})")
     robot = robot if robot is not None else episode.robot_config()
     contact_W = truth.contact_points_W[action]
     force_tool_W = truth.forces_W["tool"][action]
@@ -113,8 +115,7 @@ def render_scene(
     )
     ax.set_axis_off()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        return files.save_figure(fig, path)
+    finally:
+        plt.close(fig)
