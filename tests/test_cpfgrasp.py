@@ -48,9 +48,9 @@ def test_wrong_pose_explains_the_wrench_worse():
     pose = np.array([0.0, 0.0, 0.0])
     geo, config, E_T_O, contact_E, wrench = _setup(pose, np.array([0.01, 0.0, 0.05]), np.array([1.0, 0.0, 0.0]))
     # A flat face's contact is explained by any pose that keeps the face on the line of
-    # action with its normal along it; these poses do not: the line misses the box,
-    # the normal is outside the friction cone, or both.
-    wrong = [pose, pose + [0.0, -0.045, 0.0], pose + [0.0, 0.0, np.deg2rad(30.0)], pose + [0.0, 0.05, np.deg2rad(-25.0)]]
+    # action with its normal within the friction cone (mu = 0.5: 26.6 deg); these poses
+    # do not: the line misses the box, the normal is outside the cone, or both.
+    wrong = [pose, pose + [0.0, -0.045, 0.0], pose + [0.0, 0.0, np.deg2rad(40.0)], pose + [0.0, 0.0, np.deg2rad(-40.0)]]
     E_T_Os = pose2d_to_matrix(np.array(wrong))
     rng = np.random.default_rng(1)
     idx = initial_clps(geo, len(wrong), config, rng)

@@ -134,8 +134,11 @@ def test_fuzzed_episodes_load_cleanly_or_fail_cleanly(builtin_models):
             _assert_clean_error(exc, "fuzz.json")
             outcomes["refused"] += 1
             continue
-        observations = observations_from_episode(episode, EstimatorConfig(), source="fuzz.json")
-        assert len(observations) == episode.n_actions >= 1
+        skipped = []
+        observations = observations_from_episode(episode, EstimatorConfig(), source="fuzz.json", skipped=skipped)
+        # Every action is either a measurement or skipped as no contact (with its reason).
+        assert len(observations) + len(skipped) == episode.n_actions >= 1
+        assert all("no contact" in why for _, why in skipped)
         for obs in observations:
             for arm in ("tool", "probe"):
                 assert np.isfinite(obs.W_T_E[arm]).all() and np.isfinite(obs.wrench[arm]).all()

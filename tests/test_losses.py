@@ -135,4 +135,6 @@ def test_noise_widens_the_scales_by_what_it_does_to_the_line_of_action():
     # sqrt(0.0015^2 + (0.1 * 0.15)^2) / 3 = 5.02 mm per arm, in quadrature with the 2 mm base.
     expected = np.sqrt(config.scale_contact**2 + 2 * (0.0015**2 + 0.015**2) / 9.0)
     assert s1.contact == pytest.approx(expected, rel=1e-9)
-    assert s1.friction["tool"] == pytest.approx(np.hypot(np.deg2rad(config.friction_angle_sigma_deg), 0.05))
+    assert s1.friction["tool"] is None  # the flat cone (no friction-angle prior) stays flat
+    with_prior = action_scales(noisy, EstimatorConfig(friction_angle_sigma_deg=6.0), reach)
+    assert with_prior.friction["tool"] == pytest.approx(np.hypot(np.deg2rad(6.0), 0.05))

@@ -9,8 +9,9 @@ import pytest
 
 from multiscope.cli import main
 from multiscope.models import BUILTIN_TOOLS, list_tools, load_model
-from multiscope.models import fingers
-from multiscope.models.tools import BUILTIN_SPECS, MAX_TILT, PALM_CLEARANCE_Z, PANDA_MAX_OPENING, WRENCH
+from multiscope.models.tools import BUILTIN_SPECS, MAX_TILT, PALM_CLEARANCE_Z, WRENCH
+from multiscope.robot import hand
+from multiscope.robot.hand import PANDA_MAX_OPENING, GraspRule
 from multiscope.prior import PROBE_PRIOR, TOOL_PRIOR
 
 
@@ -36,8 +37,8 @@ def test_closed_and_clear_of_the_palm(name):
     for theta in np.linspace(-MAX_TILT, MAX_TILT, 61):
         assert (np.cos(theta) * v[:, 2] - np.sin(theta) * v[:, 0]).min() >= PALM_CLEARANCE_Z - 1e-9
     # ... so over the whole prior no finger or palm point is ever inside it
-    penetration = fingers.finger_penetration(model.sdf, _prior_grid(name, 5), model.grasp_width)
-    assert penetration.max() < 1e-9
+    verdict = GraspRule(model.sdf, model.grasp_width).verdict(_prior_grid(name, 5))
+    assert verdict.finger_depth.max() < 1e-9 and verdict.valid.all()
 
 
 @pytest.mark.parametrize("name", BUILTIN_TOOLS)
@@ -48,7 +49,7 @@ def test_grasp_width_and_pad_coverage_over_the_prior(name):
     pads = np.abs(model.surface_points[:, 0]) < 0.009
     pads &= np.abs(model.surface_points[:, 2]) < 0.01
     assert np.isclose(np.ptp(model.surface_points[pads, 1]), model.grasp_width, atol=1e-9)
-    coverage = fingers.pad_coverage(model.sdf, _prior_grid(name))
+    coverage = GraspRule(model.sdf, model.grasp_width).verdict(_prior_grid(name)).pad_coverage
     assert coverage[len(coverage) // 2] == 1.0  # the nominal grasp (the grid's centre)
     assert coverage.min() >= 0.3, f"worst pad coverage {coverage.min():.2f}"  # the estimator needs 0.25
     assert coverage.mean() >= 0.85
@@ -76,21 +77,23 @@ def test_probe_tip():
 
 def test_finger_and_pad_points():
     width = 0.008
-    pts = fingers.finger_points_E(width)
-    pads = fingers.pad_points_E()
+    pts = hand.contact_points_E(width)
+    pads = hand.pad_points_E()
     assert np.all(np.abs(pads[:, 1]) == 0) and np.abs(pads[:, 0]).max() == pytest.approx(0.009)
-    fingers_only = pts[pts[:, 2] > fingers.PALM_Z + 1e-9]
-    assert np.abs(fingers_only[:, 1]).min() >= width / 2 + 0.001 - 1e-12
-    assert pts[:, 2].min() < fingers.PALM_Z and pts[:, 2].max() == pytest.approx(fingers.FINGER_TIP_Z)
+    fingers_only = pts[pts[:, 2] > hand.PALM_Z + 1e-9]
+    assert np.abs(fingers_only[:, 1]).min() == pytest.approx(width / 2 + 0.001)
+    assert pts[:, 2].min() == pytest.approx(hand.PALM_Z) and pts[:, 2].max() == pytest.approx(hand.FINGER_TIP_Z)
     # a box wider than the opening is caught by the fingers; a slab of exactly the opening is not
     from multiscope.models.sdf import GridSDF
     import trimesh
 
     thick = GridSDF.from_mesh(trimesh.creation.box((0.04, 0.02, 0.04)), 1e-3, 1e-2)
     slab = GridSDF.from_mesh(trimesh.creation.box((0.04, width, 0.04)), 1e-3, 1e-2)
-    assert fingers.finger_penetration(thick, np.zeros(3), width)[0] > 0.004
-    assert fingers.finger_penetration(slab, np.zeros(3), width)[0] == 0.0
-    assert fingers.pad_coverage(slab, np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]])).tolist() == [1.0, 0.0]
+    assert GraspRule(thick, width).verdict(np.zeros(3)).finger_depth[0] > 0.004
+    assert GraspRule(slab, width).verdict(np.zeros(3)).finger_depth[0] == 0.0
+    coverage = GraspRule(slab, width).verdict(np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]])).pad_coverage
+    assert coverage.tolist() == [1.0, 0.0]
+    assert GraspRule(thick, width).problem(np.zeros(3)).startswith("a finger or the palm would be")
 
 
 def test_cli_tools_lists_all_builtins(capsys, tmp_path):

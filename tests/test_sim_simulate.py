@@ -49,9 +49,10 @@ def test_offsets_are_as_asked(models):
     _, rand = simulate_episode(models["wrench"], models["probe"], random_offset=True, seed=3)
     for arm in ("tool", "probe"):
         assert DEFAULT_PRIOR[arm].contains(rand.poses[arm]) and rand.poses[arm].any()
-    # The episode holds observations only.
+    # The episode holds observations only (and what the controller commanded).
     assert set(vars(episode)) == {"robot", "objects", "joint_positions", "gripper_widths", "wrenches",
-                                  "sensor_covariance", "source", "meta"}
+                                  "sensor_covariance", "commanded", "source", "meta"}
+    assert {"push_W", "start_q"} <= set(episode.commanded[0]) and episode.meta["aim"] == "nominal"
     assert episode.gripper_widths["tool"] == pytest.approx([models["wrench"].grasp_width] * 5)
     assert episode.gripper_widths["probe"] == pytest.approx([models["probe"].grasp_width] * 5)
     # The tool arm stays at its presentation configuration.
@@ -75,7 +76,7 @@ def test_cli_simulate_writes_episode_and_truth(tmp_path, capsys):
                "--out", str(out), "--picture", str(picture)])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "true tool  offset" in text and "jaw_tip" in text and "|F_tool|" in text
+    assert "true tool  offset" in text and "handle_upper" in text and "|F_tool|" in text and "aim estimate" in text
     episode, truth = load_episode(out / "episode.json"), load_truth(out / "truth.json")
     assert episode.n_actions == truth.n_actions == 5
     assert episode.sensor_covariance  # noise > 0 records Sigma_m

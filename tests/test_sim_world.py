@@ -9,7 +9,8 @@ from multiscope.errors import ConfigError  # noqa: E402
 from multiscope.models import load_model  # noqa: E402
 from multiscope.prior import DEFAULT_PRIOR  # noqa: E402
 from multiscope.sim.simulate import draw_offset, simulate_episode  # noqa: E402
-from multiscope.sim.world import SimWorld, grasp_problem, pad_coverage  # noqa: E402
+from multiscope.robot.hand import grasp_rule  # noqa: E402
+from multiscope.sim.world import SimWorld, grasp_problem  # noqa: E402
 from multiscope.transforms import invert, matrix_to_pose2d  # noqa: E402
 
 ARMS = ("tool", "probe")
@@ -65,7 +66,7 @@ def test_fingers_close_on_the_object_and_e_is_between_them(models, world):
 
 
 def test_offsets_outside_the_pads_are_refused(models, world):
-    assert pad_coverage(models["wrench"], np.zeros(3)) == 1.0
+    assert grasp_rule(models["wrench"]).verdict(np.zeros(3)).pad_coverage[0] == 1.0
     with pytest.raises(ConfigError, match=r"tool offset \[0\.05, 0\.0, 0\.0\] for 'wrench'.*finger pad"):
         world.hold("tool", models["wrench"], np.array([0.05, 0.0, 0.0]))
     assert "palm" in grasp_problem(models["wrench"], np.array([0.0, -0.04, 0.0]))

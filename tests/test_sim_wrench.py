@@ -6,8 +6,9 @@ import pytest
 pytest.importorskip("pybullet")
 
 from multiscope.models import load_model  # noqa: E402
-from multiscope.sim.simulate import FORCE_N, simulate_episode  # noqa: E402
-from multiscope.sim.wrench import add_wrench_noise, analytic_wrench, wrench_from_joint_torques  # noqa: E402
+from multiscope.sim.poke import NORMAL_FORCE, SIM_MU  # noqa: E402
+from multiscope.sim.simulate import simulate_episode  # noqa: E402
+from multiscope.sim.wrench import FORCE_FLOOR, add_wrench_noise, analytic_wrench, wrench_from_joint_torques  # noqa: E402
 
 ARMS = ("tool", "probe")
 
@@ -27,17 +28,30 @@ def _analytic(episode, truth, arm, i):
 def test_recorded_wrench_equals_analytic(models, tool_name, seed):
     episode, truth = simulate_episode(models[tool_name], models["probe"], random_offset=True, seed=seed)
     assert episode.n_actions == 5
+    touched = [i for i, a in enumerate(truth.actions) if a["contact"] != "none"]
+    assert len(touched) >= 4
     for arm in ARMS:
         for i in range(episode.n_actions):
             recorded = episode.wrenches[arm][i]
+            if i not in touched:  # a miss reads no wrench
+                np.testing.assert_array_equal(recorded, np.zeros(6))
+                continue
             expected = _analytic(episode, truth, arm, i)
             np.testing.assert_allclose(recorded[:3], expected[:3], atol=1e-3)
             np.testing.assert_allclose(recorded[3:], expected[3:], atol=1e-4)
-            assert abs(np.linalg.norm(recorded[:3]) - FORCE_N) < 1e-3
-        # Equal and opposite forces on the two objects, along the tool's normal.
+        # Equal and opposite forces on the two objects.
         np.testing.assert_allclose(truth.forces_W["tool"], -truth.forces_W["probe"], atol=1e-12)
-    normals_W = np.array([a["normal_W"] for a in truth.actions])
-    np.testing.assert_allclose(truth.forces_W["tool"], -FORCE_N * normals_W, atol=1e-12)
+    for i in touched:
+        # 3 N along the touched surface's inward normal, inside (stick) or on (slip) the true cone.
+        force, normal = truth.forces_W["tool"][i], np.array(truth.actions[i]["contact_normal_W"])
+        assert force @ -normal == pytest.approx(NORMAL_FORCE, abs=1e-9)
+        tangential = np.linalg.norm(force - (force @ normal) * normal)
+        if truth.actions[i]["slipped"]:
+            assert tangential == pytest.approx(SIM_MU * NORMAL_FORCE, abs=1e-9)
+        else:
+            assert tangential <= SIM_MU * NORMAL_FORCE + 1e-9
+            push = np.array(episode.commanded[i]["push_W"])
+            np.testing.assert_allclose(force / np.linalg.norm(force), push, atol=1e-9)
     # The contact point in each E is where the world point is.
     for arm in ARMS:
         W_T_E = episode.robot_config().arm(arm).fk(episode.joint_positions[arm])
@@ -71,8 +85,9 @@ def test_noise_statistics_match_the_level():
     for k in range(n):
         noisy, cov = add_wrench_noise(clean[k], level, rng)
         sigma = np.sqrt(np.diag(cov))
-        np.testing.assert_allclose(sigma[:3], level * np.linalg.norm(clean[k, :3]), rtol=1e-12)
-        expected_T = level * max(np.linalg.norm(clean[k, 3:]), 0.01 * np.linalg.norm(clean[k, :3]))
+        force = max(np.linalg.norm(clean[k, :3]), FORCE_FLOOR)
+        np.testing.assert_allclose(sigma[:3], level * force, rtol=1e-12)
+        expected_T = level * max(np.linalg.norm(clean[k, 3:]), 0.01 * force)
         np.testing.assert_allclose(sigma[3:], expected_T, rtol=1e-12)
         assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
         z[k] = (noisy - clean[k]) / sigma
@@ -101,10 +116,17 @@ def test_simulated_noise_is_the_asked_fraction(models):
         noisy, _ = simulate_episode(models["wrench"], models["probe"], random_offset=True, seed=seed, noise=level)
         for arm in ARMS:
             np.testing.assert_array_equal(noisy.joint_positions[arm], clean.joint_positions[arm])
-            sigma_F = level * np.linalg.norm(clean.wrenches[arm][:, :3], axis=1)
-            sigma_T = level * np.maximum(np.linalg.norm(clean.wrenches[arm][:, 3:], axis=1), 0.01 * FORCE_N)
-            expected_cov = np.stack([np.diag([sf**2] * 3 + [st**2] * 3) for sf, st in zip(sigma_F, sigma_T)])
+            def sigmas(wrenches):
+                force = np.maximum(np.linalg.norm(wrenches[:, :3], axis=1), FORCE_FLOOR)
+                return level * force, level * np.maximum(np.linalg.norm(wrenches[:, 3:], axis=1), 0.01 * force)
+
+            # The noise is drawn at the true wrench; the covariance the episode states is the
+            # same rule at the *measured* one (a robot never knows the noise-free magnitudes).
+            sigma_F, sigma_T = sigmas(clean.wrenches[arm])
+            stated_F, stated_T = sigmas(noisy.wrenches[arm])
+            expected_cov = np.stack([np.diag([sf**2] * 3 + [st**2] * 3) for sf, st in zip(stated_F, stated_T)])
             np.testing.assert_allclose(noisy.sensor_covariance[arm], expected_cov, rtol=1e-9, atol=1e-15)
+            assert not np.allclose(stated_F, sigma_F, rtol=1e-6)
             delta = noisy.wrenches[arm] - clean.wrenches[arm]
             residuals.append((delta[:, :3] / sigma_F[:, None]).ravel())
             ok = sigma_T > 1e-9

@@ -62,6 +62,7 @@ def test_a_users_tool_gets_seeded_random_pokes(tmp_path):
     load_model("pawl").mesh.export(path)
     first = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
     again = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
-    assert len(first["actions"]) == 2 and all(name.startswith("random") for name in first["actions"])
+    # Chosen for the mesh from its outline: faces first, a corner for the probe's side later.
+    assert len(first["actions"]) == 2 and all(name.startswith(("face_", "corner_")) for name in first["actions"])
     assert first["actions"] == again["actions"]
     assert first["final"]["tool"]["estimate"] == again["final"]["tool"]["estimate"]

@@ -34,7 +34,8 @@ from multiscope.experiments.evaluate import pose_errors
 from multiscope.models import load_model
 from multiscope.models.object_model import ObjectModel
 from multiscope.planning.belief import DEFAULT_AIM, PoseBelief
-from multiscope.planning.targets import has_named_targets
+from multiscope.errors import ConfigError
+from multiscope.planning.targets import has_named_targets, named_specs
 from multiscope.prior import DEFAULT_PRIOR
 
 DEFAULT_CHOSEN_ACTIONS = 5  # pokes for a tool without a named set
@@ -123,6 +124,14 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     actions = spec.actions
     if actions == "named" and not has_named_actions(models["tool"]):
         actions = DEFAULT_CHOSEN_ACTIONS  # a user's tool: pokes chosen for its mesh
+    planned = len(named_specs(models["tool"].name)) if actions == "named" else int(actions)
+    max_pokes = None
+    if spec.use_actions is not None:
+        bad = [a + 1 for a in spec.use_actions if not 0 <= a < planned]
+        if not spec.use_actions or bad:
+            raise ConfigError(f"--use-actions: action {bad[0] if bad else '(none)'} requested, but the trial has "
+                              f"{planned} actions (choose from 1..{planned})")
+        max_pokes = max(spec.use_actions) + 1  # no poke after the last one used
     estimates: dict[int, tuple[ActionEstimate | None, str | None]] = {}
     estimate_s = [0.0]
 
@@ -141,7 +150,7 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     episode, truth = simulate_episode(
         models["tool"], models["probe"],
         tool_offset=spec.offset, probe_offset=spec.probe_offset, random_offset=spec.random_offset,
-        actions=actions, aim=aim, noise=spec.noise, seed=spec.seed,
+        actions=actions, aim=aim, noise=spec.noise, seed=spec.seed, max_pokes=max_pokes,
     )
     if loop is not None:
         loop.sync(episode)

@@ -139,6 +139,7 @@ def simulate_episode(
     normal_force: float = NORMAL_FORCE,
     mu: float = SIM_MU,
     on_poke: Callable[[int, ExecutedPoke], None] | None = None,
+    max_pokes: int | None = None,
     keep_world: bool = False,
 ) -> tuple[Episode, Truth]:
     """Simulate one episode of pokes.
@@ -161,6 +162,7 @@ def simulate_episode(
             :func:`multiscope.sim.wrench.add_wrench_noise`); 0 is the paper's rule exactly.
         normal_force: N, each poke's normal force. mu: the simulator's friction coefficient.
         on_poke: called with ``(index, executed poke)`` after each poke (for progress lines).
+        max_pokes: stop after this many pokes (the first ones of ``actions``).
         keep_world: also return the open :class:`SimWorld` (the caller closes it).
     Returns:
         ``(episode, truth)``, or ``(episode, truth, world)`` with ``keep_world``.
@@ -206,6 +208,8 @@ def simulate_episode(
         pokes: list[_Poke] = []
         skipped: list[dict] = []
         n_pokes = len(targets) if chooser is None else int(actions)
+        if max_pokes is not None:
+            n_pokes = min(n_pokes, int(max_pokes))
         episode = None
         for k in range(n_pokes):
             beliefs = belief(episode)
