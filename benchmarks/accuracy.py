@@ -1,6 +1,6 @@
 """Accuracy over many seeds with random true offsets, beside the paper's figures.
 
-    python benchmarks/accuracy.py --tool wrench --trials 10 --out out/accuracy
+    python benchmarks/accuracy.py --tool wrench --trials 10 --out out/accuracy [--aim estimate|nominal|truth]
 
 Every finished trial is written to OUT/trials/ as it completes; rerunning the
 same command resumes where it stopped. Prints mean ± stdev of the final errors
@@ -11,10 +11,11 @@ each action, and the paper's row for the same tool (Table III).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from multiscope import files
-from multiscope.estimator.config import EstimatorConfig, Losses
+from multiscope.estimator.config import EstimatorConfig, Losses, load_config
 from multiscope.experiments.runner import format_comparison, paper_row, run_trials, summarize_trials
 from multiscope.experiments.trial import TrialSpec
 
@@ -29,13 +30,25 @@ def main() -> None:
     p.add_argument("--noise", type=float, default=0.0)
     p.add_argument("--losses", default="full")
     p.add_argument("--zero-offset", action="store_true", help="the paper's set-up (true offset 0) instead of random")
+    p.add_argument("--aim", choices=("estimate", "nominal", "truth"), default="estimate",
+                   help="how pokes are aimed (default estimate, what a robot does; truth is the oracle)")
+    p.add_argument("--actions", default="named", help="'named' or a number of pokes chosen for the mesh")
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    p.add_argument("--config", type=Path, help="estimator configuration overriding the defaults (YAML or JSON)")
     p.add_argument("--out", type=Path, default=Path("out/accuracy"))
     args = p.parse_args()
 
-    specs = [TrialSpec(tool=args.tool, seed=s, random_offset=not args.zero_offset, noise=args.noise)
+    actions = args.actions if args.actions == "named" else int(args.actions)
+    specs = [TrialSpec(tool=args.tool, seed=s, random_offset=not args.zero_offset, noise=args.noise, aim=args.aim,
+                       actions=actions)
              for s in range(args.first_seed, args.first_seed + args.trials)]
     losses = Losses.from_letters(args.losses)
-    records = run_trials(specs, args.out, lambda spec: EstimatorConfig(seed=spec.seed, losses=losses))
+    base = load_config(args.config) if args.config else EstimatorConfig()
+
+    def config_for(spec: TrialSpec) -> EstimatorConfig:
+        return dataclasses.replace(base, seed=spec.seed, losses=losses)
+
+    records = run_trials(specs, args.out, config_for, workers=args.workers)
     summary = summarize_trials(records)
     files.write_json(args.out / "summary.json", summary)
     paper = None
@@ -45,12 +58,14 @@ def main() -> None:
         paper = paper_row("noise", f"{100 * args.noise:g}%")  # the paper's 5% and 8% rows
     offsets = "zero offsets (the paper's set-up)" if args.zero_offset else "random offsets over the whole prior"
     print()
-    print(format_comparison(summary, paper, f"{args.tool}, {offsets}, noise {100 * args.noise:g}%, losses {args.losses}"))
-    print("\nmean error after each action (tool cm / deg | probe cm / deg):")
+    print(format_comparison(summary, paper, f"{args.tool}, {offsets}, aim {args.aim}, noise {100 * args.noise:g}%, "
+                                            f"losses {args.losses}"))
+    print(f"contact rate: {100 * summary['contact_rate']:.0f}% of pokes touched the tool {summary['contacts']}")
+    print("\nmean error after each poke (tool cm / mean |deg| | probe cm / mean |deg|, contact rate):")
     for i, row in enumerate(summary["per_action"]):
         t, q = row["tool"], row["probe"]
-        print(f"  action {i + 1}: {t['trans_cm']['mean']:.2f} / {t['rot_deg']['mean_abs']:.2f} | "
-              f"{q['trans_cm']['mean']:.2f} / {q['rot_deg']['mean_abs']:.2f}")
+        print(f"  poke {i + 1}: {t['trans_cm']['mean']:.2f} / {t['rot_deg']['mean_abs']:.2f} | "
+              f"{q['trans_cm']['mean']:.2f} / {q['rot_deg']['mean_abs']:.2f}   ({100 * row['contact_rate']:.0f}%)")
     print(f"runtime per trial: {summary['runtime_s']['mean']:.1f} ± {summary['runtime_s']['std']:.1f} s")
     print(f"records: {args.out / 'trials'}")
 

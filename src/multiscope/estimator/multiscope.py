@@ -43,6 +43,8 @@ from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
 ARMS = ("tool", "probe")
+#: Solver evaluations for each restart of the joint refinement (the best is then refined fully).
+RESTART_EVALUATIONS = 40
 
 
 @dataclass(frozen=True)
@@ -464,7 +466,12 @@ class MultiScope:
             t0 = time.perf_counter()
             best = self._refine([m.observation for m in memory], self._modes(ev, score, poses, c.refine_modes),
                                 previous=state.refined)
-            if best is not None:
+            # With stated sensor noise, a refinement that still leaves a poke unexplained (beyond
+            # refine_accept_residual sigma) measured a worse guess than the filter's own weighted
+            # mean, so it is kept only when it fits every poke. Without a stated noise the
+            # residuals are in units of the model's own floors, and the refinement is kept.
+            noisy = any(m.observation.sensor_sigma for m in memory)
+            if best is not None and (not noisy or best.max_residual <= c.refine_accept_residual):
                 estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
                 estimate.covariance = {arm: best.covariance_of(arm) for arm in ARMS}
                 estimate.refined = True
@@ -533,9 +540,9 @@ class MultiScope:
         """
         best = None
 
-        def consider(start: dict) -> Refinement | None:
+        def consider(start: dict, budget: int | None = None) -> Refinement | None:
             nonlocal best
-            result = refine(self.objects, observations, start, self.config)
+            result = refine(self.objects, observations, start, self.config, max_evaluations=budget)
             if result is None or not all(self._valid(arm, result.poses[arm][None])[0] for arm in ARMS):
                 return None
             if best is None or result.cost < best.cost:
@@ -545,12 +552,23 @@ class MultiScope:
         for start in modes:
             consider(start)
         from_previous = consider(previous) if previous is not None else None
-        if best is not None and best.max_residual > self.config.refine_restart_residual:
+        # With stated sensor noise a 3-sigma residual is common: restart only beyond the acceptance limit.
+        noisy = any(ob.sensor_sigma for ob in observations)
+        limit = self.config.refine_accept_residual if noisy else self.config.refine_restart_residual
+        if best is not None and best.max_residual > limit:
             bases = [best] + ([from_previous] if from_previous is not None and from_previous is not best else [])
+            restarted = []
             for base in bases:
                 for arm in ARMS:
                     for start in self._turned_about_contact(base, arm, observations):
-                        consider(start)
+                        result = consider(start, budget=RESTART_EVALUATIONS)
+                        if result is not None:
+                            restarted.append(result)
+            # The restarts ran on a small budget: finish the best of them.
+            if restarted:
+                lead = min(restarted, key=lambda r: r.cost)
+                if lead is best:
+                    consider(lead.poses)
         return best
 
     def _turned_about_contact(self, base: Refinement, arm: str, observations: list[ActionObservation]) -> list[dict]:

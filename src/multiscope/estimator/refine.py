@@ -17,10 +17,13 @@ bounded to the prior box):
 - a robust loss (``soft_l1``): a poke that no pose explains (a slip, a bump, a
   contact on a hand) pulls with a bounded force instead of a squared one.
 
-The Gauss-Newton normal matrix at the solution, plus the prior's (the uniform
-box's variance), gives the poses' covariance with the contacts marginalised (its
-inverse, pose block): the Laplace approximation of the posterior around this
-mode. Directions the pokes leave open keep the prior's spread.
+- the prior, as six more residuals: the start's poses at the prior box's spread
+  (it pulls only where the pokes leave a pose open).
+
+The Gauss-Newton normal matrix at the solution gives the poses' covariance with
+the contacts marginalised (its inverse, pose block): the Laplace approximation
+of the posterior around this mode. Directions the pokes leave open keep the
+prior's spread.
 
 Nothing here reads a true pose: it sees the same observations as the filter.
 """
@@ -65,6 +68,10 @@ class Refinement:
         return self.covariance[k:k + 3, k:k + 3]
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
 def _drot_y_T(theta: float) -> np.ndarray:
     """d R_y(theta)^T / d theta."""
     c, s = np.cos(theta), np.sin(theta)
@@ -74,18 +81,18 @@ def _drot_y_T(theta: float) -> np.ndarray:
 class _Problem:
     """The residuals and their Jacobian (analytic; the grid SDF's gradient for the surfaces), vectorised over pokes."""
 
-    def __init__(self, objects, observations, config):
+    def __init__(self, objects, observations, config, levers: dict[str, np.ndarray] | None = None):
         self.objects, self.config = objects, config
         self.n = n = len(observations)
         self.E_R_W, self.E_t_W, self.force_E = {}, {}, {}
-        self.line_point, self.line_basis, self.line_sigma = {}, {}, {}
+        self.line_point, self.line_basis, self.line_sigma, self.angle_sigma = {}, {}, {}, {}
         for arm in ARMS:
             W_T_E = np.array([ob.W_T_E[arm] for ob in observations])
             self.E_R_W[arm] = np.swapaxes(W_T_E[:, :3, :3], 1, 2)
             self.E_t_W[arm] = W_T_E[:, :3, 3]
             wrench = np.array([ob.wrench[arm] for ob in observations])
             self.force_E[arm] = wrench[:, :3] / np.linalg.norm(wrench[:, :3], axis=1, keepdims=True)
-            points, bases, sigmas = np.empty((n, 3)), np.empty((n, 2, 3)), np.empty(n)
+            points, bases, sigmas, angles = np.empty((n, 3)), np.empty((n, 2, 3)), np.empty(n), np.empty(n)
             for i, ob in enumerate(observations):
                 r0, d = L.line_of_action(ob.wrench[arm])
                 points[i] = W_T_E[i, :3, :3] @ r0 + W_T_E[i, :3, 3]
@@ -95,16 +102,22 @@ class _Problem:
                     e1 = np.cross(d_W, [1.0, 0.0, 0.0])
                 e1 /= np.linalg.norm(e1)
                 bases[i] = (e1, np.cross(d_W, e1))
-                sigmas[i] = self._line_sigma(ob, arm, r0)
+                lever = float(np.linalg.norm(r0)) + 0.05 if levers is None else float(levers[arm][i])
+                sigmas[i] = self._line_sigma(ob, arm, lever)
+                # The measured force's direction is known to sigma_F / |f| (rad) besides the model's own slack.
+                turn = ob.sensor_sigma[arm][0] / np.linalg.norm(ob.wrench[arm][:3]) if ob.sensor_sigma else 0.0
+                angles[i] = np.hypot(np.deg2rad(config.refine_angle_sigma_deg), turn)
             self.line_point[arm], self.line_basis[arm], self.line_sigma[arm] = points, bases, sigmas
+            self.angle_sigma[arm] = angles
 
-    def _line_sigma(self, ob, arm: str, r0: np.ndarray) -> float:
+    def _line_sigma(self, ob, arm: str, lever: float) -> float:
+        """How far (m) the measured line may pass from the contact ``lever`` m from E: the torque
+        noise, and the force direction's noise turning the line about E."""
         floor = self.config.refine_line_sigma
         if not ob.sensor_sigma:
             return floor
         sigma_f, sigma_t = ob.sensor_sigma[arm]
         f = max(float(np.linalg.norm(ob.wrench[arm][:3])), 1e-9)
-        lever = float(np.linalg.norm(r0)) + 0.05  # the contact is about this far from E
         return float(np.hypot(floor, np.sqrt(sigma_t**2 + (lever * sigma_f) ** 2) / f))
 
     def unpack(self, x: np.ndarray):
@@ -119,7 +132,6 @@ class _Problem:
         jac = np.zeros((n, 8, 6 + 3 * n)) if jacobian else None
         rows = np.arange(n)
         cone = np.arctan(c.mu)
-        sigma_a = np.deg2rad(c.refine_angle_sigma_deg)
         for k, arm in enumerate(ARMS):
             x_a, z_a, theta = poses[arm]
             R_T = rot_y(theta).T
@@ -135,6 +147,7 @@ class _Problem:
             delta = contacts - self.line_point[arm]
             res[:, 2 * k:2 * k + 2] = np.einsum("nkj,nj->nk", self.line_basis[arm], delta) / self.line_sigma[arm][:, None]
             res[:, 4 + k] = distance / c.refine_surface_sigma
+            sigma_a = self.angle_sigma[arm]
             res[:, 6 + k] = np.where(active, beyond, 0.0) / sigma_a
             if not jacobian:
                 continue
@@ -151,8 +164,10 @@ class _Problem:
             for i in range(n):
                 jac[i, 4 + k, 6 + 3 * i:9 + 3 * i] = dc[i]
             # cone: d angle / d theta = -1/sin(angle) * d cos / d theta, cos = -f_O . n
+            # (the nearest samples' normals change in steps: no derivative along the surface)
             sin = np.sqrt(np.maximum(1.0 - cos**2, 1e-12))
             dcos = -np.einsum("nj,nj->n", self.force_E[arm] @ dRT.T, normals)
+            sigma_a = self.angle_sigma[arm]
             jac[:, 6 + k, off + 2] = np.where(active, -dcos / sin, 0.0) / sigma_a
         return res, jac
 
@@ -175,42 +190,108 @@ class _Problem:
             out[i] = W_T_E[:3, :3] @ point_E + W_T_E[:3, 3]
         return out
 
+    def reseated_contacts(self, poses: dict[str, np.ndarray], observations, contacts: np.ndarray,
+                          which: np.ndarray) -> np.ndarray:
+        """``contacts`` with those in ``which`` moved to where both objects can take the force.
 
-def refine(objects: dict, observations: list, start: dict[str, np.ndarray], config) -> Refinement | None:
+        On each object, the surface sample (edges included) nearest that arm's measured line
+        among those whose (widened) friction cone holds the measured force; the contact goes
+        midway between the two. What CPFGrasp's best particle would be: a way off a facet the
+        solver cannot leave (its cone test changes in steps, so it has no slope to follow).
+        """
+        cone = np.arctan(self.config.mu)
+        out = contacts.copy()
+        for i in np.flatnonzero(which):
+            ob = observations[i]
+            out[i] = 0.0
+            for arm in ARMS:
+                geo = self.objects[arm].geometry
+                r0, d = L.line_of_action(ob.wrench[arm])
+                E_T_O = pose2d_to_matrix(poses[arm])
+                pts_E = geo.points_O @ E_T_O[:3, :3].T + E_T_O[:3, 3]
+                rel = pts_E - r0
+                off = np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)
+                angle = np.arccos(np.clip(-((geo.normals_O @ E_T_O[:3, :3].T) @ d), -1.0, 1.0))
+                fits = angle <= cone + geo.cone_extra
+                k = int(np.argmin(np.where(fits, off, np.inf))) if fits.any() else int(np.argmin(off))
+                W_T_E = ob.W_T_E[arm]
+                out[i] += 0.5 * (W_T_E[:3, :3] @ pts_E[k] + W_T_E[:3, 3])
+        return out
+
+
+def refine(objects: dict, observations: list, start: dict[str, np.ndarray], config,
+           max_evaluations: int | None = None) -> Refinement | None:
     """Refine one mode ``start`` (arm -> ``(3,)``) against ``observations``; None when there are none.
 
     Args:
         objects: arm -> :class:`~multiscope.estimator.multiscope.ObjectSetup`.
         observations: the :class:`~multiscope.estimator.multiscope.ActionObservation` s so far.
         config: the :class:`~multiscope.estimator.config.EstimatorConfig`.
+        max_evaluations: the solver's budget (default ``config.refine_max_evaluations``).
     """
     if not observations:
         return None
     problem = _Problem(objects, observations, config)
+    contacts0 = problem.initial_contacts(start, observations)
+    # Each line's noise is evaluated at the starting contact's distance from that arm's E.
+    levers = {arm: np.array([np.linalg.norm(ob.W_T_E[arm][:3, :3].T @ (c - ob.W_T_E[arm][:3, 3]))
+                             for ob, c in zip(observations, contacts0)]) for arm in ARMS}
+    problem = _Problem(objects, observations, config, levers)
     box = {arm: objects[arm].prior.half_widths for arm in ARMS}
     x0 = np.concatenate([np.clip(start["tool"], -box["tool"], box["tool"]),
                          np.clip(start["probe"], -box["probe"], box["probe"]),
-                         problem.initial_contacts(start, observations).ravel()])
+                         contacts0.ravel()])
     lo = np.concatenate([-box["tool"], -box["probe"], np.full(3 * problem.n, -np.inf)])
     hi = np.concatenate([box["tool"], box["probe"], np.full(3 * problem.n, np.inf)])
     x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
     scale = np.concatenate([[0.005, 0.005, 0.05] * 2, np.full(3 * problem.n, 0.005)])
-    result = least_squares(problem.residuals, x0, jac=problem.jacobian, bounds=(lo, hi), method="trf",
-                           loss="soft_l1", f_scale=config.refine_robust_scale, x_scale=scale,
-                           max_nfev=config.refine_max_evaluations)
+    # The prior as residuals too: the start, at the prior box's spread (a uniform box's variance is
+    # half_width^2 / 3). It pulls only where the pokes leave a pose open, and keeps the problem
+    # well posed (one poke fixes little) and the solver quick.
+    anchor, anchor_sigma = x0[:6].copy(), np.concatenate([box["tool"], box["probe"]]) / np.sqrt(3.0)
+    n_meas = 8 * problem.n
+    anchor_jac = np.zeros((6, len(x0)))
+    anchor_jac[:, :6] = np.diag(1.0 / anchor_sigma)
+
+    def fun(x):
+        return np.concatenate([problem.residuals(x), (x[:6] - anchor) / anchor_sigma])
+
+    def jac(x):
+        return np.vstack([problem.jacobian(x), anchor_jac])
+
+    def solve(start):
+        return least_squares(fun, np.clip(start, lo + 1e-9, hi - 1e-9), jac=jac, bounds=(lo, hi), method="trf",
+                             loss="soft_l1", f_scale=config.refine_robust_scale, x_scale=scale,
+                             max_nfev=max_evaluations or config.refine_max_evaluations)
+
+    result = solve(x0)
+    # A contact stuck outside its friction cone (on a facet it cannot leave) is re-seated where
+    # both objects can take the force, and the problem solved again; kept if it fits better.
+    for _ in range(2):
+        cone_res = np.abs(result.fun[:n_meas].reshape(problem.n, 8)[:, 6:]).max(axis=1)
+        stuck = cone_res > config.refine_restart_residual
+        if not stuck.any():
+            break
+        poses_now, contacts_now = problem.unpack(result.x)
+        x1 = np.concatenate([result.x[:6], problem.reseated_contacts(poses_now, observations, contacts_now, stuck).ravel()])
+        again = solve(x1)
+        if again.cost >= result.cost:
+            break
+        result = again
     poses, contacts = problem.unpack(result.x)
-    # Covariance from the robustly weighted Gauss-Newton matrix, contacts marginalised.
+    # Covariance from the robustly weighted Gauss-Newton matrix, contacts marginalised: each
+    # measurement row weighted by soft-L1's rho'(z) = 1 / sqrt(1 + z), the prior's rows by 1.
+    # (scipy's result.jac is already scaled by the loss, in its own way: it is not used here.)
     r = result.fun
-    z = (r / config.refine_robust_scale) ** 2
-    weight = 1.0 / np.sqrt(1.0 + z)  # soft_l1's rho'(z)
-    J = result.jac * np.sqrt(weight)[:, None]
+    weight = np.ones(len(r))
+    weight[:n_meas] = 1.0 / np.sqrt(1.0 + (r[:n_meas] / config.refine_robust_scale) ** 2)
+    J = jac(result.x) * np.sqrt(weight)[:, None]
     H = J.T @ J
-    # The prior (uniform over its box: variance half_width^2 / 3) bounds what the data leave open.
-    H[:6, :6] += np.diag(3.0 / np.concatenate([box["tool"], box["probe"]]) ** 2)
     try:
         cov = np.linalg.inv(H)[:6, :6]
     except np.linalg.LinAlgError:
-        cov = np.diag(np.concatenate([box["tool"], box["probe"]]) ** 2 / 3.0)
+        cov = np.diag(anchor_sigma**2)
+    r = r[:n_meas]  # the measurements' residuals, without the prior's
     return Refinement(poses={arm: np.asarray(poses[arm]).copy() for arm in ARMS}, covariance=cov,
                       contacts_W=contacts.copy(), cost=float(result.cost), rms=float(np.sqrt(np.mean(r**2))),
                       max_residual=float(np.abs(r).max()), success=bool(result.success))

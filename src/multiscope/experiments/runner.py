@@ -9,7 +9,10 @@ paper's figures from ``data/paper_results.json``.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -22,43 +25,76 @@ PAPER_RESULTS = Path(__file__).with_name("data") / "paper_results.json"
 
 
 def trial_key(spec: TrialSpec, config: EstimatorConfig) -> str:
-    """A file-name-safe key naming what a trial depends on."""
+    """A file-name-safe key naming what a trial depends on.
+
+    Readable parts (tool, seed, offsets, actions, aim, noise, losses) and a digest of
+    the whole estimator configuration, the trial's spec and the package version, so a
+    rerun with any other setting never picks up these records.
+    """
+    from multiscope import __version__
+
     offset = "random" if spec.random_offset else ("zero" if spec.offset is None else "_".join(f"{v:g}" for v in spec.offset))
     actions = "all" if spec.use_actions is None else "-".join(str(a + 1) for a in spec.use_actions)
-    return (f"{spec.tool}_{spec.probe}_seed{spec.seed}_off-{offset}_act-{spec.actions}-{actions}"
-            f"_noise{spec.noise:g}_loss-{config.losses.letters().replace('+', '')}_init-{config.clp_init}")
+    payload = json.dumps({"config": config.to_dict(), "spec": dataclasses.asdict(spec), "version": __version__},
+                         sort_keys=True, default=str)
+    digest = hashlib.sha256(payload.encode()).hexdigest()[:10]
+    return (f"{Path(spec.tool).stem}_{Path(spec.probe).stem}_seed{spec.seed}_off-{offset}_act-{spec.actions}-{actions}"
+            f"_aim-{spec.aim}_noise{spec.noise:g}_loss-{config.losses.letters().replace('+', '')}_{digest}")
+
+
+def _run_one(spec: TrialSpec, config: EstimatorConfig, keep_particles: bool) -> dict:
+    record = run_trial(spec, config)
+    if not keep_particles:
+        for step in record["steps"]:
+            for arm in ("tool", "probe"):
+                step[arm].pop("particles", None)
+            step.pop("weights", None)
+        record.pop("initial", None)
+    return record
 
 
 def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Callable[[TrialSpec], EstimatorConfig],
-               *, progress: bool = True, keep_particles: bool = False) -> list[dict]:
-    """Run (or resume) trials, writing each record as it finishes; returns all records in order."""
+               *, progress: bool = True, keep_particles: bool = False, workers: int = 1) -> list[dict]:
+    """Run (or resume) trials, writing each record as it finishes; returns all records in the specs' order.
+
+    ``workers`` > 1 runs them in that many local processes (each trial is seeded by its
+    spec, so the records are the same as in one process).
+    """
     from tqdm import tqdm
 
     out = Path(out_dir) / "trials"
     out.mkdir(parents=True, exist_ok=True)
     specs = list(specs)
-    records = []
-    bar = tqdm(specs, desc="trials", unit="trial", disable=not progress)
-    for spec in bar:
-        config = config_for(spec)
-        path = out / f"{trial_key(spec, config)}.json"
+    configs = [config_for(spec) for spec in specs]
+    paths = [out / f"{trial_key(spec, config)}.json" for spec, config in zip(specs, configs)]
+    records: list[dict | None] = [None] * len(specs)
+    todo = []
+    for i, path in enumerate(paths):
         if path.is_file():
             try:
-                records.append(json.loads(path.read_text()))
+                records[i] = json.loads(path.read_text())
                 continue
             except json.JSONDecodeError:
                 pass  # a damaged record is rerun, not trusted
-        record = run_trial(spec, config)
-        if not keep_particles:
-            for step in record["steps"]:
-                for arm in ("tool", "probe"):
-                    step[arm].pop("particles", None)
-                step.pop("weights", None)
-            record.pop("initial", None)
-        files.write_json(path, record)
-        records.append(record)
+        todo.append(i)
+    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="trials", unit="trial", disable=not progress)
+
+    def finish(i: int, record: dict) -> None:
+        files.write_json(paths[i], record)
+        records[i] = record
         f = record["final"]
+        bar.update(1)
         bar.set_postfix_str(f"tool {f['tool']['trans_err_cm']:.2f} cm, probe {f['probe']['trans_err_cm']:.2f} cm")
+
+    if workers <= 1:
+        for i in todo:
+            finish(i, _run_one(specs[i], configs[i], keep_particles))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_run_one, specs[i], configs[i], keep_particles): i for i in todo}
+            for future in as_completed(futures):
+                finish(futures[future], future.result())
+    bar.close()
     return records
 
 
@@ -71,11 +107,20 @@ def summarize_trials(records: list[dict]) -> dict:
     for i in range(n_steps):
         row = {}
         for arm in ("tool", "probe"):
-            row[arm] = {"trans_cm": summarize([r["steps"][i][arm]["trans_err_cm"] for r in records]),
-                        "rot_deg": summarize([r["steps"][i][arm]["rot_err_deg"] for r in records])}
+            # A trial whose first pokes touched nothing has no estimate yet there.
+            row[arm] = {"trans_cm": summarize([r["steps"][i][arm]["trans_err_cm"] for r in records
+                                               if r["steps"][i][arm]["trans_err_cm"] is not None]),
+                        "rot_deg": summarize([r["steps"][i][arm]["rot_err_deg"] for r in records
+                                              if r["steps"][i][arm]["rot_err_deg"] is not None])}
+        row["contact_rate"] = sum(r["steps"][i].get("contact", "tool") == "tool" for r in records) / len(records)
         out["per_action"].append(row)
-    out["final"] = out["per_action"][-1]
+    out["final"] = {arm: {"trans_cm": summarize([r["final"][arm]["trans_err_cm"] for r in records]),
+                          "rot_deg": summarize([r["final"][arm]["rot_err_deg"] for r in records])} for arm in ("tool", "probe")}
+    contacts = [s.get("contact", "tool") for r in records for s in r["steps"]]
+    out["contact_rate"] = contacts.count("tool") / len(contacts)
+    out["contacts"] = {kind: contacts.count(kind) for kind in ("tool", "other", "none")}
     out["runtime_s"] = summarize([r["runtime_s"] for r in records])
+    out["aims"] = sorted({r.get("aim", "truth") for r in records})
     return out
 
 

@@ -58,9 +58,9 @@ class PoseBelief:
                       n: int = N_SAMPLES) -> "PoseBelief":
         """An estimate ``mean`` with its ``covariance`` ``(3, 3)`` (or per-axis standard deviations ``(3,)``).
 
-        Samples are the mean and Gaussian draws at twice the covariance's spread, each
-        axis at least ``ESTIMATE_SPREAD_FLOOR``, clipped to the prior box: what the pokes
-        left open keeps the prior's width.
+        Samples are the mean and Gaussian draws at twice the spread of the covariance
+        widened by ``ESTIMATE_SPREAD_FLOOR`` (added in quadrature, per axis), clipped to the
+        prior box: what the pokes left open keeps the prior's width.
         """
         mean = np.asarray(mean, dtype=float)
         cov = np.asarray(covariance, dtype=float)

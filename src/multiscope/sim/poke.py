@@ -3,9 +3,12 @@
 The simulator does not plan (:mod:`multiscope.planning` does, from the robot's
 belief); it executes what was planned, the way the robot would:
 
-1. **Stand-off.** The probe arm goes to the planned start configuration. If the
-   true objects or hands already touch there, the approach would have bumped
-   into something: the poke is ``"other"`` and gives no measurement.
+1. **Stand-off.** The probe arm goes to the planned start configuration. Its
+   approach along the push line is guarded as well: if the true objects already
+   touch at the stand-off (the belief put the tool too far), the contact is found
+   coming from up to ``APPROACH`` (5 cm) further back, before the stand-off. An
+   arm link hitting the other arm or the table there, or a probe still in contact
+   5 cm back, is ``"other"`` and gives no measurement.
 2. **Guarded move.** The probe moves along the commanded direction until the
    *true* meshes first meet (:func:`multiscope.collision.first_contact`: the
    probe's tip or its side, on the planned face or any other, or a hand). Nothing
@@ -34,6 +37,7 @@ from multiscope.planning.plan import IK_POS_TOL, IK_ROT_TOL, PlannedPoke
 from multiscope.robot.ik import solve_ik
 
 NORMAL_FORCE = 3.0  # N, the poke's normal force (the paper's real pokes are 2-5 N)
+APPROACH = 0.05  # m: the approach to the stand-off is guarded along the push line this far back
 SIM_MU = 0.5  # the simulator's (true) friction coefficient between tool and probe
 
 
@@ -49,7 +53,8 @@ def contact_force(push_W: np.ndarray, normal_W: np.ndarray, normal_force: float 
     Returns:
         ``(force (3,), slipped)``: the force the moving body applies to the touched one
         (the moving body feels its negative). Sticking, it is along ``push_W``; slipping,
-        ``normal_force * (-n + mu * t)`` with ``t`` the command's unit tangential part.
+        ``normal_force * (-n + mu * t)`` with ``t`` the command's unit tangential part. A
+        command that grazes the surface or leaves it (no component into it) slips.
     """
     u = np.asarray(push_W, dtype=float) / np.linalg.norm(push_W)
     inward = -np.asarray(normal_W, dtype=float) / np.linalg.norm(normal_W)
@@ -85,7 +90,7 @@ class ExecutedPoke:
     plan: PlannedPoke
     contact: str
     q_probe: np.ndarray
-    travel: float
+    travel: float  # negative when the probe met the tool before its stand-off
     contact_W: np.ndarray = field(default_factory=lambda: np.zeros(3))
     normal_W: np.ndarray = field(default_factory=lambda: np.zeros(3))
     force_W: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -123,18 +128,30 @@ def execute_poke(world, plan: PlannedPoke, *, normal_force: float = NORMAL_FORCE
     arm = world.robot.arm("probe")
     world.set_arm("probe", plan.q_start)
     W_T_start = arm.fk(plan.q_start)
-    moving, static = _parts(world, W_T_start)
     clearance, what = world.arm_clearance()
     if clearance < 0:
         return ExecutedPoke(plan, "other", plan.q_start.copy(), 0.0,
                             detail=f"blocked at the stand-off: the probe arm would hit {what}")
-    try:
-        contact = first_contact(moving, static, plan.push_W, plan.max_travel)
-    except Blocked as exc:
-        return ExecutedPoke(plan, "other", plan.q_start.copy(), 0.0, touched=(exc.clearance.moving, exc.clearance.static),
-                            detail=f"blocked at the stand-off: the {exc.clearance.moving} already touches the "
-                                   f"{exc.clearance.static}")
-    travel = plan.max_travel if contact is None else contact.travel
+    # The approach to the stand-off is guarded too, along the same line: when the truth puts the
+    # tool nearer than the belief did, the probe meets it before the stand-off, coming from
+    # up to APPROACH m further back.
+    back = 0.0
+    moving, static = _parts(world, W_T_start)
+    for back in (0.0, *np.arange(0.01, APPROACH + 1e-9, 0.01)):
+        W_T_from = W_T_start.copy()
+        W_T_from[:3, 3] -= back * plan.push_W
+        moving, static = _parts(world, W_T_from)
+        try:
+            contact = first_contact(moving, static, plan.push_W, plan.max_travel + back)
+            break
+        except Blocked as exc:
+            blocked = exc
+    else:
+        return ExecutedPoke(plan, "other", plan.q_start.copy(), 0.0,
+                            touched=(blocked.clearance.moving, blocked.clearance.static),
+                            detail=f"blocked: the {blocked.clearance.moving} touches the {blocked.clearance.static} "
+                                   f"even {APPROACH * 100:.0f} cm before the stand-off")
+    travel = plan.max_travel if contact is None else contact.travel - back
     W_T_stop = W_T_start.copy()
     W_T_stop[:3, 3] += travel * plan.push_W
     try:

@@ -1,0 +1,148 @@
+"""The joint refinement (multiscope.estimator.refine) on a noiseless simulated wrench episode."""
+
+import numpy as np
+import pytest
+from scipy.optimize._numdiff import approx_derivative
+
+from multiscope.estimator.api import object_setup
+from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.observations import observations_from_episode
+from multiscope.estimator.refine import _Problem, refine
+from multiscope.models import load_model
+from multiscope.prior import DEFAULT_PRIOR
+
+ARMS = ("tool", "probe")
+TRUTH = {"tool": np.array([0.008, -0.006, np.deg2rad(6.0)]), "probe": np.array([0.003, 0.004, np.deg2rad(-4.0)])}
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """Five named pokes aimed at the true poses (noise 0), the estimator's objects and observations, and the truth."""
+    pytest.importorskip("pybullet")
+    from multiscope.sim.simulate import simulate_episode
+
+    models = {"tool": load_model("wrench"), "probe": load_model("probe")}
+    episode, truth = simulate_episode(models["tool"], models["probe"], tool_offset=TRUTH["tool"],
+                                      probe_offset=TRUTH["probe"], aim="truth", seed=0)
+    assert [a["contact"] for a in truth.actions] == ["tool"] * 5 and not any(a["slipped"] for a in truth.actions)
+    config = EstimatorConfig()
+    objects = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm]) for arm in ARMS}
+    observations = observations_from_episode(episode, config)
+    assert len(observations) == 5
+    return objects, observations, truth, config
+
+
+def _errors(poses):
+    """Per arm: (max |x|, |z| error in mm, |theta| error in deg)."""
+    out = {}
+    for arm in ARMS:
+        d = np.abs(poses[arm] - TRUTH[arm])
+        out[arm] = (1000 * d[:2].max(), np.rad2deg(d[2]))
+    return out
+
+
+def test_analytic_jacobian_matches_finite_differences_away_from_kinks(problem):
+    objects, observations, truth, config = problem
+    p = _Problem(objects, observations, config)
+    rng = np.random.default_rng(0)
+    compared = 0
+    for _ in range(6):
+        poses = [TRUTH[arm] + rng.uniform(-1, 1, 3) * [0.002, 0.002, np.deg2rad(2.0)] for arm in ARMS]
+        contacts = truth.contact_points_W + rng.uniform(-0.001, 0.001, truth.contact_points_W.shape)
+        x = np.concatenate(poses + [contacts.ravel()])
+        J = p.jacobian(x)
+        assert J.shape == (8 * 5, 6 + 15)
+        # Central differences at two steps: where they disagree the function has a kink or a jump
+        # there (a grid cell's boundary, the nearest sample changing, the cone's edge) and nothing is compared.
+        fd = approx_derivative(p.residuals, x, method="3-point", rel_step=1e-6)
+        fd_fine = approx_derivative(p.residuals, x, method="3-point", rel_step=2.5e-7)
+        smooth = np.abs(fd - fd_fine) <= 1e-3 * np.maximum(1.0, np.abs(fd))
+        assert smooth.mean() > 0.97
+        np.testing.assert_allclose(J[smooth], fd[smooth], rtol=1e-4, atol=1e-2)
+        compared += int(smooth.sum())
+        # Structure: a poke's residuals see its own contact only; each arm's rows see that arm's pose only;
+        # the line rows are linear in the contact (rows of the line's basis over its sigma).
+        rows = J.reshape(5, 8, -1)
+        for i in range(5):
+            others = np.delete(np.arange(6, 21), np.arange(3 * i, 3 * i + 3))
+            assert not rows[i][:, others].any()
+            assert not rows[i][[0, 1, 4, 6]][:, 3:6].any() and not rows[i][[2, 3, 5, 7]][:, 0:3].any()
+            assert not rows[i, :4, :6].any()
+            for k, arm in enumerate(ARMS):
+                block = rows[i, 2 * k:2 * k + 2, 6 + 3 * i:9 + 3 * i]
+                np.testing.assert_allclose(block @ block.T, np.eye(2) / p.line_sigma[arm][i] ** 2, rtol=1e-9, atol=1e-3)
+    assert compared > 0.97 * 6 * J.size
+
+
+def test_residuals_at_the_truth_are_small_and_refine_stays_there_with_a_bounded_covariance(problem):
+    objects, observations, truth, config = problem
+    p = _Problem(objects, observations, config)
+    x_true = np.concatenate([TRUTH["tool"], TRUTH["probe"], truth.contact_points_W.ravel()])
+    r = p.residuals(x_true).reshape(5, 8)
+    # Lines and the tool's surface: within a sigma; the probe's 1 mm tip is finer than its 1 mm SDF grid.
+    assert np.abs(r[:, :5]).max() < 1.0 and np.abs(r[:, 5]).max() < 2.0
+    np.testing.assert_array_equal(r[:, 6:], 0.0)  # every true force is inside both true cones (no slip)
+    result = refine(objects, observations, {arm: TRUTH[arm].copy() for arm in ARMS}, config)
+    assert result.success
+    errors = _errors(result.poses)
+    for arm in ARMS:
+        assert errors[arm][0] < 1.0 and errors[arm][1] < 0.3, (arm, errors)
+    assert result.cost < 0.5 and result.max_residual < 1.0
+    np.testing.assert_allclose(result.contacts_W, truth.contact_points_W, atol=1.5e-3)
+    cov = result.covariance
+    np.testing.assert_allclose(cov, cov.T, rtol=0, atol=1e-15)
+    assert np.linalg.eigvalsh(cov).min() > 0
+    prior_var = np.concatenate([objects[arm].prior.half_widths ** 2 / 3.0 for arm in ARMS])
+    assert np.all(np.diag(cov) <= prior_var)
+    # Stronger: the data only add information, so prior - covariance is positive semi-definite.
+    assert np.linalg.eigvalsh(np.diag(prior_var) - cov).min() > -1e-5 * prior_var.max()  # (round-off of the inverse)
+    for arm in ARMS:
+        np.testing.assert_array_equal(result.covariance_of(arm), cov[:3, :3] if arm == "tool" else cov[3:, 3:])
+    # In the prior's units (1: nothing learnt), the pokes pin down most directions of the six: each tip poke
+    # fixes one combination along its push (the contact's place along the line is free), the flank one more.
+    # (1e-3: the prior's residuals sit inside the robust loss, which weighs them a little below 1 even here;
+    # see the xfail test below for starts further out.)
+    whitened = np.linalg.eigvalsh(cov / np.sqrt(np.outer(prior_var, prior_var)))
+    assert whitened.max() <= 1.0 + 1e-3
+    assert np.sum(whitened < 0.02) >= 4, whitened
+
+
+def test_refine_is_bounded_to_the_prior_box_and_gives_none_without_observations(problem):
+    objects, observations, _, config = problem
+    far = {"tool": np.array([0.5, -0.5, 2.0]), "probe": np.array([-0.5, 0.5, -2.0])}
+    result = refine(objects, observations[:2], far, config)
+    for arm in ARMS:
+        assert np.all(np.abs(result.poses[arm]) <= objects[arm].prior.half_widths + 1e-12)
+    assert refine(objects, [], far, config) is None
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known limitation, left for the noise work (issue 10): the friction-cone residual takes the nearest "
+    "samples' normals, so it is piecewise constant in the contacts and has no slope along the surface; a "
+    "contact that lands on the wrong facet is re-seated once, but from some starts 1 mm / 1 deg off the truth "
+    "a single refinement still stops at whitened costs of 15-170 (the estimator's restarts and the filter's "
+    "modes cover it in trials)"))
+def test_refine_from_starts_a_millimetre_and_a_degree_off_converges_to_the_truth(problem):
+    objects, observations, _, config = problem
+    rng = np.random.default_rng(0)
+    failures = []
+    for k in range(8):
+        offset = rng.uniform(-1, 1, 6) * np.tile([0.001, 0.001, np.deg2rad(1.0)], 2)
+        start = {"tool": TRUTH["tool"] + offset[:3], "probe": TRUTH["probe"] + offset[3:]}
+        result = refine(objects, observations, start, config)
+        errors = _errors(result.poses)
+        if not (result.cost < 0.5 and all(errors[arm][0] < 1.0 and errors[arm][1] < 0.3 for arm in ARMS)):
+            failures.append((k, round(result.cost, 2), errors))
+    assert not failures, failures
+
+
+def test_refined_variances_never_exceed_the_priors_from_any_start_in_the_box(problem):
+    objects, observations, _, config = problem
+    prior_var = np.concatenate([objects[arm].prior.half_widths ** 2 / 3.0 for arm in ARMS])
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(6):
+        start = rng.uniform(-1, 1, 6) * np.sqrt(3.0 * prior_var)
+        result = refine(objects, observations, {"tool": start[:3], "probe": start[3:]}, config)
+        worst = max(worst, float(np.max(np.diag(result.covariance) / prior_var)))
+    assert worst <= 1.0, worst
