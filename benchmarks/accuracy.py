@@ -61,6 +61,8 @@ def main() -> None:
     print(format_comparison(summary, paper, f"{args.tool}, {offsets}, aim {args.aim}, noise {100 * args.noise:g}%, "
                                             f"losses {args.losses}"))
     print(f"contact rate: {100 * summary['contact_rate']:.0f}% of pokes touched the tool {summary['contacts']}")
+    for failure in summary["failed"]:
+        print(f"FAILED trial seed {failure['seed']}: {failure['error']}")
     print("\nmean error after each poke (tool cm / mean |deg| | probe cm / mean |deg|, contact rate):")
     for i, row in enumerate(summary["per_action"]):
         t, q = row["tool"], row["probe"]

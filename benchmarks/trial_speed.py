@@ -46,8 +46,14 @@ def nnls_loop_solver(points_E, generators, wrench_E, whitening=None):
 def time_trial(config: EstimatorConfig, actions: int | str = "named") -> dict:
     record = run_trial(TrialSpec(tool="wrench", seed=0, random_offset=True, actions=actions), config)
     steps = sum(config.scope_steps for _ in record["steps"])
+    stages: dict[str, float] = {}
+    for step in record["steps"]:
+        for name, seconds in step.get("stage_s", {}).items():
+            stages[name] = stages.get(name, 0.0) + seconds
+    refine_s = stages.get("refine", 0.0)
     return {"total_s": record["runtime_s"], "simulate_s": record["timing_s"]["simulate"],
-            "estimate_s": record["timing_s"]["estimate"], "per_scope_step_s": record["timing_s"]["estimate"] / steps,
+            "estimate_s": record["timing_s"]["estimate"], "refine_s": refine_s, "stages": stages,
+            "per_scope_step_s": (record["timing_s"]["estimate"] - refine_s) / steps,
             "tool_cm": record["final"]["tool"]["trans_err_cm"], "probe_cm": record["final"]["probe"]["trans_err_cm"]}
 
 
@@ -58,10 +64,12 @@ def main() -> None:
 
     run_trial(TrialSpec(tool="wrench", seed=0, actions=1), EstimatorConfig(scope_steps=2))  # warm caches
     default = time_trial(EstimatorConfig(seed=0))
-    print(f"default settings: 5-action wrench trial {default['total_s']:.2f} s "
-          f"(simulate {default['simulate_s']:.2f} s, estimate {default['estimate_s']:.2f} s), "
+    print(f"default settings: 5-poke wrench trial, aim estimate, {default['total_s']:.2f} s "
+          f"(planning and simulation {default['simulate_s']:.2f} s, estimation {default['estimate_s']:.2f} s "
+          f"of which the joint refinement {default['refine_s']:.2f} s), "
           f"{1000 * default['per_scope_step_s']:.1f} ms per SCOPE step; final errors tool {default['tool_cm']:.2f} cm, "
           f"probe {default['probe_cm']:.2f} cm")
+    print("  estimator stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(default["stages"].items())))
     scope = time_trial(EstimatorConfig(seed=0, **SCOPE_SIZES))
     print(f"SCOPE's sizes:    5-action trial {scope['total_s']:.2f} s, "
           f"{1000 * scope['per_scope_step_s']:.1f} ms per SCOPE step (batched QP)")

@@ -137,8 +137,12 @@ class Blocked(Exception):
         self.clearance = found
 
 
+#: Advances in a row within 5 tolerances of a surface after which a grazing move counts as a contact.
+GRAZING_STEPS = 200
+
+
 def first_contact(moving: list[Part], static: list[Part], direction_W: np.ndarray, max_travel: float,
-                  *, tolerance: float = 2e-5, max_steps: int = 2000) -> Contact | None:
+                  *, tolerance: float = 2e-5) -> Contact | None:
     """Move ``moving`` along ``direction_W`` until any of its parts first touches a part of ``static``.
 
     Args:
@@ -147,6 +151,9 @@ def first_contact(moving: list[Part], static: list[Part], direction_W: np.ndarra
         max_travel: give up (None) if nothing is touched within this distance (m).
         tolerance: stop when the gap is below this (m); the contact is then reported
             ``tolerance / 2`` short of touching, where the nearest points still give a normal.
+            A move that grazes a surface (the gap within ``5 * tolerance`` for
+            ``GRAZING_STEPS`` advances in a row) is a contact there too. Each advance is at
+            least ``tolerance / 2``, so the move always ends.
     Raises:
         Blocked: some pair already touches at the start.
     """
@@ -167,7 +174,8 @@ def first_contact(moving: list[Part], static: list[Part], direction_W: np.ndarra
             a, b = pairs[k]
             raise Blocked(Clearance(d, a.label, b.label, pa, pb))
     s = 0.0
-    for _ in range(max_steps):
+    close = 0  # advances in a row with the gap within 5 tolerances: a grazing move
+    while True:
         k = int(np.argmin(exact - (s - measured_at)))
         if measured_at[k] < s:  # its bound is stale: measure that pair again at the current travel
             d, pa, pb = _distance(pairs[k][0].collision_object(offset_W=s * u), static_objects[k % n_static])
@@ -175,7 +183,8 @@ def first_contact(moving: list[Part], static: list[Part], direction_W: np.ndarra
                 nearest[k] = (pa, pb)
             exact[k], measured_at[k] = max(d, 0.0), s
             continue
-        if exact[k] <= tolerance:  # the closest pair, measured here, is within tolerance: the contact
+        close = close + 1 if exact[k] <= 5 * tolerance else 0
+        if exact[k] <= tolerance or close >= GRAZING_STEPS:  # the closest pair, measured here: the contact
             pa, pb = nearest[k]
             gap = pa - pb
             norm = np.linalg.norm(gap)
@@ -185,4 +194,3 @@ def first_contact(moving: list[Part], static: list[Part], direction_W: np.ndarra
         if s + exact[k] > max_travel:  # nothing can be touched before the end of the move
             return None
         s += exact[k] - 0.5 * tolerance
-    raise RuntimeError(f"first_contact: no convergence in {max_steps} steps (travel {s:.4f} m)")

@@ -17,8 +17,8 @@ bounded to the prior box):
 - a robust loss (``soft_l1``): a poke that no pose explains (a slip, a bump, a
   contact on a hand) pulls with a bounded force instead of a squared one.
 
-- the prior, as six more residuals: the start's poses at the prior box's spread
-  (it pulls only where the pokes leave a pose open).
+- a weak pull towards the start, as six more residuals (two prior half-widths
+  per standard deviation): it holds only where the pokes leave a pose open.
 
 The Gauss-Newton normal matrix at the solution gives the poses' covariance with
 the contacts marginalised (its inverse, pose block): the Laplace approximation
@@ -245,10 +245,12 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
     hi = np.concatenate([box["tool"], box["probe"], np.full(3 * problem.n, np.inf)])
     x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
     scale = np.concatenate([[0.005, 0.005, 0.05] * 2, np.full(3 * problem.n, 0.005)])
-    # The prior as residuals too: the start, at the prior box's spread (a uniform box's variance is
-    # half_width^2 / 3). It pulls only where the pokes leave a pose open, and keeps the problem
-    # well posed (one poke fixes little) and the solver quick.
-    anchor, anchor_sigma = x0[:6].copy(), np.concatenate([box["tool"], box["probe"]]) / np.sqrt(3.0)
+    # A weak pull towards the start (two prior half-widths per standard deviation): where the
+    # pokes leave a direction open the solution stays at the start (a mode of the filter, its
+    # guess there) instead of wandering along the valley, and the problem stays well posed
+    # (one poke fixes little) and quick; where the pokes decide, it costs next to nothing.
+    half = np.concatenate([box["tool"], box["probe"]])
+    anchor, anchor_sigma = x0[:6].copy(), 2.0 * half
     n_meas = 8 * problem.n
     anchor_jac = np.zeros((6, len(x0)))
     anchor_jac[:, :6] = np.diag(1.0 / anchor_sigma)
@@ -283,14 +285,14 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
     # measurement row weighted by soft-L1's rho'(z) = 1 / sqrt(1 + z), the prior's rows by 1.
     # (scipy's result.jac is already scaled by the loss, in its own way: it is not used here.)
     r = result.fun
-    weight = np.ones(len(r))
-    weight[:n_meas] = 1.0 / np.sqrt(1.0 + (r[:n_meas] / config.refine_robust_scale) ** 2)
-    J = jac(result.x) * np.sqrt(weight)[:, None]
+    weight = 1.0 / np.sqrt(1.0 + (r[:n_meas] / config.refine_robust_scale) ** 2)
+    J = problem.jacobian(result.x) * np.sqrt(weight)[:, None]
     H = J.T @ J
+    H[:6, :6] += np.diag(3.0 / half**2)  # the uniform prior box's variance, half_width^2 / 3
     try:
         cov = np.linalg.inv(H)[:6, :6]
     except np.linalg.LinAlgError:
-        cov = np.diag(anchor_sigma**2)
+        cov = np.diag(half**2 / 3.0)
     r = r[:n_meas]  # the measurements' residuals, without the prior's
     return Refinement(poses={arm: np.asarray(poses[arm]).copy() for arm in ARMS}, covariance=cov,
                       contacts_W=contacts.copy(), cost=float(result.cost), rms=float(np.sqrt(np.mean(r**2))),

@@ -43,7 +43,12 @@ def trial_key(spec: TrialSpec, config: EstimatorConfig) -> str:
 
 
 def _run_one(spec: TrialSpec, config: EstimatorConfig, keep_particles: bool) -> dict:
-    record = run_trial(spec, config)
+    """One trial's record; a trial that raises is recorded as failed, with its error, so a sweep goes on."""
+    try:
+        record = run_trial(spec, config)
+    except Exception as exc:  # noqa: BLE001 - any failure of one trial is that trial's record
+        return {"format": "multiscope.trial", "failed": True, "error": f"{type(exc).__name__}: {exc}",
+                "tool": spec.tool, "seed": spec.seed, "aim": spec.aim, "config": config.to_dict()}
     if not keep_particles:
         for step in record["steps"]:
             for arm in ("tool", "probe"):
@@ -82,8 +87,11 @@ def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Call
     def finish(i: int, record: dict) -> None:
         files.write_json(paths[i], record)
         records[i] = record
-        f = record["final"]
         bar.update(1)
+        if record.get("failed"):
+            bar.write(f"trial seed {record['seed']} failed: {record['error']}")
+            return
+        f = record["final"]
         bar.set_postfix_str(f"tool {f['tool']['trans_err_cm']:.2f} cm, probe {f['probe']['trans_err_cm']:.2f} cm")
 
     if workers <= 1:
@@ -100,8 +108,10 @@ def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Call
 
 def summarize_trials(records: list[dict]) -> dict:
     """Per object and per action: translation (cm) and signed rotation (deg) statistics over trials."""
+    failed = [r for r in records if r.get("failed")]
+    records = [r for r in records if not r.get("failed")]
     if not records:
-        return {}
+        return {"trials": 0, "failed": len(failed)}
     n_steps = min(len(r["steps"]) for r in records)
     out = {"trials": len(records), "seeds": [r["seed"] for r in records], "per_action": []}
     for i in range(n_steps):
@@ -121,6 +131,7 @@ def summarize_trials(records: list[dict]) -> dict:
     out["contacts"] = {kind: contacts.count(kind) for kind in ("tool", "other", "none")}
     out["runtime_s"] = summarize([r["runtime_s"] for r in records])
     out["aims"] = sorted({r.get("aim", "truth") for r in records})
+    out["failed"] = [{"seed": r["seed"], "error": r["error"]} for r in failed]
     return out
 
 

@@ -132,13 +132,43 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
             raise ConfigError(f"--use-actions: action {bad[0] if bad else '(none)'} requested, but the trial has "
                               f"{planned} actions (choose from 1..{planned})")
         max_pokes = max(spec.use_actions) + 1  # no poke after the last one used
-    estimates: dict[int, tuple[ActionEstimate | None, str | None]] = {}
     estimate_s = [0.0]
+    executed: dict[int, dict] = {}  # poke -> what the simulator says happened (for the record, never the estimator)
+    true_poses: dict[str, np.ndarray] = {}
+    steps: list[dict] = []
+    last: list[ActionEstimate | None] = [None]
+
+    def on_poke(i: int, poke, poses: dict[str, np.ndarray]) -> None:
+        executed[i] = {"name": poke.plan.target.name, **poke.truth_dict()}
+        true_poses.update({arm: np.asarray(poses[arm], dtype=float) for arm in ARMS})
 
     def remember(a: int, est: ActionEstimate | None, why: str | None) -> None:
-        estimates[a] = (est, why)
+        """Record poke ``a``'s step as soon as its estimate (or the reason there is none) is known."""
         if est is not None:
             estimate_s[0] += est.runtime_s
+            last[0] = est
+        info = executed.get(a, {})
+        step = {"action": a, "name": info.get("name", f"action {a}"), "contact": info.get("contact", "tool"),
+                "slipped": bool(info.get("slipped", False)), "used": est is not None,
+                "memory_dropout": bool(est.dropped) if est is not None else False,
+                "runtime_s": est.runtime_s if est is not None else 0.0,
+                "stage_s": dict(est.stage_s) if est is not None else {}}
+        if why:
+            step["skipped"] = why
+        if info.get("detail"):
+            step["detail"] = info["detail"]
+        current = last[0]
+        for arm in ARMS:
+            if current is None:
+                step[arm] = {"estimate": None, "spread": None, "trans_err_cm": None, "rot_err_deg": None, "particles": []}
+                continue
+            trans, rot = pose_errors(current.poses[arm], true_poses[arm])
+            step[arm] = {"estimate": current.poses[arm].tolist(), "spread": current.spread[arm].tolist(),
+                         "trans_err_cm": trans, "rot_err_deg": rot, "particles": current.particles[arm].tolist()}
+        step["weights"] = current.weights.tolist() if current is not None else []
+        steps.append(step)
+        if on_action is not None:
+            on_action(a, step)
 
     loop = None
     if spec.aim == "estimate":
@@ -150,52 +180,24 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     episode, truth = simulate_episode(
         models["tool"], models["probe"],
         tool_offset=spec.offset, probe_offset=spec.probe_offset, random_offset=spec.random_offset,
-        actions=actions, aim=aim, noise=spec.noise, seed=spec.seed, max_pokes=max_pokes,
+        actions=actions, aim=aim, noise=spec.noise, seed=spec.seed, max_pokes=max_pokes, on_poke=on_poke,
     )
     if loop is not None:
         loop.sync(episode)
         initial = loop.initial_poses
     else:
         used = spec.use_actions if spec.use_actions is not None else list(range(episode.n_actions))
-        for a in range(episode.n_actions):
-            if a not in used:
-                remember(a, None, "not used (--use-actions)")
         ests, estimator = estimate_episode(episode, models, config, actions=used,
                                            source=f"simulated {models['tool'].name} episode")
-        for a, why in estimator.skipped:
-            remember(a, None, why)
-        for est in ests:
-            remember(est.action, est, None)
+        by_action = {est.action: est for est in ests}
+        reasons = dict(estimator.skipped)
+        for a in range(episode.n_actions):
+            remember(a, by_action.get(a), None if a in by_action else reasons.get(a, "not used (--use-actions)"))
         initial = estimator.initial_poses
     t_end = time.perf_counter()
-
+    steps.sort(key=lambda step: step["action"])
     truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
-    steps: list[dict] = []
-    last: ActionEstimate | None = None
-    for a in range(episode.n_actions):
-        est, why = estimates.get(a, (None, "not estimated"))
-        info = truth.actions[a]
-        step = {"action": a, "name": info.get("name", f"action {a}"), "contact": info.get("contact", "tool"),
-                "slipped": bool(info.get("slipped", False)), "used": est is not None,
-                "memory_dropout": bool(est.dropped) if est is not None else False,
-                "runtime_s": est.runtime_s if est is not None else 0.0}
-        if why:
-            step["skipped"] = why
-        if info.get("detail"):
-            step["detail"] = info["detail"]
-        last = est if est is not None else last
-        for arm in ARMS:
-            if last is None:
-                step[arm] = {"estimate": None, "spread": None, "trans_err_cm": None, "rot_err_deg": None, "particles": []}
-                continue
-            trans, rot = pose_errors(last.poses[arm], truth_poses[arm])
-            step[arm] = {"estimate": last.poses[arm].tolist(), "spread": last.spread[arm].tolist(),
-                         "trans_err_cm": trans, "rot_err_deg": rot, "particles": last.particles[arm].tolist()}
-        step["weights"] = last.weights.tolist() if last is not None else []
-        steps.append(step)
-        if on_action is not None:
-            on_action(a, step)
-    if last is None:
+    if last[0] is None:
         from multiscope.errors import EpisodeError
 
         raise EpisodeError(f"trial {spec.tool} seed {spec.seed}: no poke touched the tool, nothing to estimate "

@@ -19,6 +19,7 @@ from multiscope.errors import ConfigError
 from multiscope.models.object_model import ObjectModel
 from multiscope.robot.config import RobotConfig
 from multiscope.sim.world import SimWorld
+from multiscope.transforms import pose2d_to_matrix
 
 #: Camera direction (world, from the contact towards the eye): the probe arm's side, a little
 #: towards -y and from above, so the tool's face, the probe and the poke all show.
@@ -76,6 +77,13 @@ def render_scene(
     robot = robot if robot is not None else episode.robot_config()
     contact_W = truth.contact_points_W[action]
     force_tool_W = truth.forces_W["tool"][action]
+    info = truth.actions[action] if truth.actions else {}
+    touched = info.get("contact", "tool")
+    if not np.any(force_tool_W):  # no contact: look at the probe's tip where the move stopped
+        robot_probe = (robot if robot is not None else episode.robot_config()).arm("probe")
+        W_T_Ep = robot_probe.fk(episode.joint_positions["probe"][action])
+        tip = probe.tip if probe.tip is not None else np.zeros(3)
+        contact_W = (W_T_Ep @ pose2d_to_matrix(truth.poses["probe"]) @ np.append(tip, 1.0))[:3]
     with SimWorld(robot) as world:
         world.hold("tool", tool, truth.poses["tool"])
         world.hold("probe", probe, truth.poses["probe"])
@@ -104,11 +112,12 @@ def render_scene(
         arrowprops=dict(arrowstyle="-|>", color="yellow", lw=2.5, mutation_scale=18),
     )
     ax.plot(*c_px, "o", ms=9, mfc="none", mec="red", mew=2.5)
-    name = truth.actions[action].get("name", f"action {action}") if truth.actions else f"action {action}"
+    name = info.get("name", f"action {action}")
+    what = (f"contact (red), force on the tool {np.linalg.norm(force_tool_W):.1f} N (yellow)" if touched == "tool"
+            else f"{touched.upper()}: {info.get('detail', 'no contact with the tool')}")
     pose_t, pose_p = truth.poses["tool"], truth.poses["probe"]
     ax.set_title(
-        f"poke {action + 1}/{episode.n_actions} '{name}' on {tool.name}: contact (red), "
-        f"force on the tool {np.linalg.norm(force_tool_W):.1f} N (yellow)\n"
+        f"poke {action + 1}/{episode.n_actions} '{name}' on {tool.name}: {what}\n"
         f"true offsets: tool [{pose_t[0] * 100:.1f} cm, {pose_t[1] * 100:.1f} cm, {np.rad2deg(pose_t[2]):.1f} deg], "
         f"probe [{pose_p[0] * 100:.1f} cm, {pose_p[1] * 100:.1f} cm, {np.rad2deg(pose_p[2]):.1f} deg]",
         fontsize=9,

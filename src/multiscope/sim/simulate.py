@@ -138,7 +138,7 @@ def simulate_episode(
     torque_noise_floor: float = TORQUE_FLOOR_LENGTH,
     normal_force: float = NORMAL_FORCE,
     mu: float = SIM_MU,
-    on_poke: Callable[[int, ExecutedPoke], None] | None = None,
+    on_poke: Callable[[int, ExecutedPoke, dict[str, np.ndarray]], None] | None = None,
     max_pokes: int | None = None,
     keep_world: bool = False,
 ) -> tuple[Episode, Truth]:
@@ -161,7 +161,8 @@ def simulate_episode(
         torque_noise_floor: lever arm (m) of the torque-noise floor (see
             :func:`multiscope.sim.wrench.add_wrench_noise`); 0 is the paper's rule exactly.
         normal_force: N, each poke's normal force. mu: the simulator's friction coefficient.
-        on_poke: called with ``(index, executed poke)`` after each poke (for progress lines).
+        on_poke: called with ``(index, executed poke, true poses)`` after each poke: for progress lines
+            and scoring (a trial's records), never for planning.
         max_pokes: stop after this many pokes (the first ones of ``actions``).
         keep_world: also return the open :class:`SimWorld` (the caller closes it).
     Returns:
@@ -228,7 +229,7 @@ def simulate_episode(
             pokes.append(_measure(world, executed, noise, noise_rng, torque_noise_floor))
             episode = _episode(robot, tool, probe, pokes, noise)
             if on_poke is not None:
-                on_poke(len(pokes) - 1, executed)
+                on_poke(len(pokes) - 1, executed, poses)
         if not pokes:
             raise UnreachableError(f"no poke on {tool.name!r} could be planned: "
                                    + "; ".join(f"{s['name']}: {s['reason']}" for s in skipped[:3]))

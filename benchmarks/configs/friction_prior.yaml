@@ -1,0 +1,2 @@
+# Ablation: the friction-angle prior of the oracle-poke days (force along the normal, sigma 6 deg)
+friction_angle_sigma_deg: 6.0

@@ -1,0 +1,2 @@
+# Ablation: no joint refinement (the particle filter alone)
+refine: false
