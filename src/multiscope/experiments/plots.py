@@ -60,21 +60,26 @@ def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Pa
     for block, arm in enumerate(ARMS):
         # Axis limits: the prior box (what the errors start from), widened to show every estimate.
         prior = np.abs(np.asarray(record["initial"][arm]) - np.asarray(record["truth"][arm]))
-        worst = np.abs(np.array([np.asarray(s[arm]["estimate"]) - np.asarray(record["truth"][arm]) for s in steps]))
+        worst = np.abs(np.array([np.asarray(s[arm]["estimate"]) - np.asarray(record["truth"][arm])
+                                 for s in steps if s[arm]["estimate"] is not None]))
         span = np.maximum(prior.max(axis=0), worst.max(axis=0) if len(worst) else 0) * 1.1
         lim_cm, lim_deg = max(span[0], span[1]) * 100, np.rad2deg(span[2])
         if models:
             for c in range(cols):
-                est = None if c == 0 else steps[c - 1][arm]["estimate"]
+                est = None if c == 0 or steps[c - 1][arm]["estimate"] is None else steps[c - 1][arm]["estimate"]
                 _silhouette(axes[rows * block, c], models[arm], np.asarray(record["truth"][arm]), est)
             axes[rows * block, 0].set_ylabel(f"{arm} in E\nz (cm)", fontsize=7)
         truth = np.asarray(record["truth"][arm])
         columns = [("init", np.asarray(record["initial"][arm]), None, None)]
         for s in steps:
-            columns.append((s["name"], np.asarray(s[arm]["particles"]), np.asarray(s["weights"]), s[arm]))
+            touched = s.get("contact", "tool")
+            name = s["name"] if touched == "tool" else f"{s['name']} ({'MISS' if touched == 'none' else 'OTHER'})"
+            columns.append((name, np.asarray(s[arm]["particles"]).reshape(-1, 3), np.asarray(s["weights"]),
+                            s[arm] if s[arm]["estimate"] is not None else None))
         for c, (title, particles, weights, summary) in enumerate(columns):
             err = _errors(particles, truth)
-            size = 6 if weights is None else 4 + 60 * weights / max(weights.max(), 1e-12)
+            size = 6 if weights is None or weights.size != len(particles) or weights.size == 0 else (
+                4 + 60 * weights / max(weights.max(), 1e-12))
             for r, (a_name, b_name, i, j) in enumerate(PLANES):
                 ax = axes[rows * block + extra + r, c]
                 colour = "0.55" if c == 0 else PLANE_COLOURS[r]
@@ -93,12 +98,18 @@ def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Pa
                 if r == 2 or (r == 0 and block == 0):
                     ax.set_xlabel(f"{a_name} err (cm)", fontsize=7)
             head = axes[rows * block, c]
-            if summary is None:
+            if c > 0 and summary is None:
+                head.set_title(f"{title}\nno estimate yet", fontsize=8)
+            elif summary is None:
                 head.set_title(f"{arm}: prior", fontsize=8)
             else:
                 head.set_title(f"{title}\n{summary['trans_err_cm']:.2f} cm, {summary['rot_err_deg']:+.2f}°", fontsize=8)
+    touched = sum(s.get("contact", "tool") == "tool" for s in steps)
     fig.suptitle(f"MultiSCOPE trial: {record['tool']} + {record['probe']}, seed {record['seed']}, "
-                 f"noise {100 * record['noise']:.0f}%, losses {record['losses']}", fontsize=10)
+                 f"{record.get('offsets', 'random')} offsets, aim {record.get('aim', 'truth')}, "
+                 f"noise {100 * record['noise']:.0f}%, losses {record['losses']}; "
+                 f"{touched} of {len(steps)} pokes touched the tool\n"
+                 f"black: truth, green: estimate; dots: the final particles, x: the estimate", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.98))
     path = Path(path)
     files.save_figure(fig, path, dpi=110)

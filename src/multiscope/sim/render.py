@@ -26,6 +26,25 @@ from multiscope.transforms import pose2d_to_matrix
 CAMERA_DIRECTION = np.array([0.75, -0.55, 0.45])
 
 
+#: Other camera directions tried, in order, when an arm hides the contact from the first.
+CAMERA_ALTERNATIVES = (np.array([0.75, 0.55, 0.45]), np.array([0.6, -0.3, 0.9]), np.array([0.6, 0.3, -0.5]),
+                       np.array([0.5, -0.8, -0.2]), np.array([0.9, 0.0, 0.1]))
+
+
+def _clear_view(world, contact_W: np.ndarray, distance: float) -> np.ndarray:
+    """The first camera direction from which a ray to the contact meets only the two objects (or nothing)."""
+    objects = {world.held[arm].body for arm in ("tool", "probe")}
+    for candidate in (CAMERA_DIRECTION, *CAMERA_ALTERNATIVES):
+        direction = candidate / np.linalg.norm(candidate)
+        eye = contact_W + distance * direction
+        # Stop just short of the contact: what lies between the eye and the contact hides it.
+        target = contact_W + 0.01 * direction
+        hit = p.rayTest(eye.tolist(), target.tolist(), physicsClientId=world.client)[0]
+        if hit[0] < 0 or hit[0] in objects:
+            return direction
+    return CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
+
+
 def project_points(points_W: np.ndarray, view: list, projection: list, width: int, height: int) -> np.ndarray:
     """Pixel coordinates ``(N, 2)`` (x right, y down) of world points ``(N, 3)`` under PyBullet's matrices.
 
@@ -90,7 +109,7 @@ def render_scene(
         for arm in ("tool", "probe"):
             world.set_arm(arm, episode.joint_positions[arm][action])
             world.set_gripper(arm, episode.gripper_widths[arm][action])
-        direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
+        direction = _clear_view(world, contact_W, distance)
         eye = contact_W + distance * direction
         view = p.computeViewMatrix(eye.tolist(), contact_W.tolist(), [0.0, 0.0, 1.0], physicsClientId=world.client)
         projection = p.computeProjectionMatrixFOV(50.0, width / height, 0.02, 5.0, physicsClientId=world.client)
