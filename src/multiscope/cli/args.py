@@ -47,41 +47,34 @@ def action_count(text: str) -> str | int:
     return n
 
 
+def _whole_number(text: str, lo: int, hi: int | None, expected: str) -> int:
+    """``text`` as an int in ``[lo, hi]`` (no upper bound when ``hi`` is None), else an argparse error."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    if value < lo or (hi is not None and value > hi):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
+    return value
+
+
 def seed(text: str) -> int:
     """A seed: an integer in ``[0, 2**63 - 1]`` (numpy's generators take no negative seeds)."""
     from multiscope.estimator.config import MAX_SEED
 
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
-    if not 0 <= value <= MAX_SEED:
-        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to 2**63 - 1, got {text}")
-    return value
+    return _whole_number(text, 0, MAX_SEED, "a whole number from 0 to 2**63 - 1")
 
 
 def positive_int(text: str) -> int:
     """An integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
-    return value
+    return _whole_number(text, 1, None, "a whole number >= 1")
 
 
 def particle_count(text: str) -> int:
     """Object-pose particles per object: 2 to :data:`multiscope.estimator.config.MAX_PARTICLES`."""
     from multiscope.estimator.config import MAX_PARTICLES
 
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number from 2 to {MAX_PARTICLES}, got {text!r}") from None
-    if not 2 <= value <= MAX_PARTICLES:
-        raise argparse.ArgumentTypeError(f"expected a whole number from 2 to {MAX_PARTICLES}, got {value}")
-    return value
+    return _whole_number(text, 2, MAX_PARTICLES, f"a whole number from 2 to {MAX_PARTICLES}")
 
 
 def noise_fraction(text: str) -> float:

@@ -139,11 +139,6 @@ class ObjectGeometry:
         _, idx = self.tree.query(points_O)
         return self.normals_O[idx]
 
-    def normal_and_cone_at(self, points_O: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Like :meth:`normal_at`, with the nearest sample's cone widening ``(n,)`` (rad)."""
-        _, idx = self.tree.query(points_O)
-        return self.normals_O[idx], self.cone_extra[idx]
-
     def cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
                        radius: float = NORMAL_RADIUS, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
         """How far a force leaves the friction cone at each point, trying every sample within ``radius``.

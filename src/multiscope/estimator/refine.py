@@ -68,10 +68,6 @@ class Refinement:
         return self.covariance[k:k + 3, k:k + 3]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
 def _drot_y_T(theta: float) -> np.ndarray:
     """d R_y(theta)^T / d theta."""
     c, s = np.cos(theta), np.sin(theta)
@@ -130,7 +126,6 @@ class _Problem:
         n = self.n
         res = np.empty((n, 8))
         jac = np.zeros((n, 8, 6 + 3 * n)) if jacobian else None
-        rows = np.arange(n)
         cone = np.arctan(c.mu)
         for k, arm in enumerate(ARMS):
             x_a, z_a, theta = poses[arm]

@@ -34,7 +34,7 @@ from multiscope.models.object_model import ObjectModel
 from multiscope.robot.config import RobotConfig, load_robot_config
 from multiscope.robot.hand import grasp_rule
 from multiscope.sim.shapes import pybullet_mesh
-from multiscope.transforms import invert, pose2d_to_matrix, transform_points
+from multiscope.transforms import invert, pose2d_to_matrix
 
 ARMS = ("tool", "probe")
 PANDA_URDF = "franka_panda/panda.urdf"
