@@ -160,9 +160,12 @@ def cmd_estimate(args) -> int:
               f"probe [{100 * p[0]:.2f} cm, {100 * p[1]:.2f} cm, {np.rad2deg(p[2]):.2f}°]  ({est.runtime_s:.1f} s)",
               flush=True)
 
-    estimates, _ = estimate_episode(episode, models, config, actions=args.use_actions, on_action=on_action,
-                                    source=str(args.episode))
+    estimates, estimator = estimate_episode(episode, models, config, actions=args.use_actions, on_action=on_action,
+                                            source=str(args.episode))
+    for a, why in estimator.skipped:
+        print(f"multiscope estimate: warning: {args.episode}: action {a + 1} skipped: {why}", file=sys.stderr)
     record = estimate_to_dict(estimates, config, args.use_actions)
+    record["skipped"] = [{"action": int(a), "reason": why} for a, why in estimator.skipped]
     record["episode"] = str(args.episode)
     files.write_json(args.out, record)
     for warning in record["warnings"]:

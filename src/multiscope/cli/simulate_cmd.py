@@ -104,12 +104,20 @@ def cmd_inspect(args) -> int:
         ref = episode.objects[arm]
         noise = " with sensor covariance" if arm in episode.sensor_covariance else ""
         print(f"  {arm}: {ref.name}" + (f" ({ref.mesh}, scale {ref.scale:g})" if ref.mesh else "") + noise)
+    from multiscope.estimator.config import EstimatorConfig
+    from multiscope.estimator.observations import contact_problem
+
+    empty = 0
     for i in range(episode.n_actions):
         parts = []
         for arm in ARMS:
             g = episode.wrenches[arm][i]
             parts.append(f"{arm} |F| {np.linalg.norm(g[:3]):.3f} N |T| {np.linalg.norm(g[3:]):.4f} N·m")
-        print(f"  action {i + 1}: " + ", ".join(parts))
+        problem = contact_problem(episode, i, EstimatorConfig())
+        empty += problem is not None
+        print(f"  action {i + 1}: " + ", ".join(parts) + (f"  ({problem}: estimate will skip it)" if problem else ""))
+    if empty == episode.n_actions:
+        raise ConfigError(f"{args.episode}: no action made contact (every wrench is at noise level); nothing to estimate")
     if args.truth:
         print(f"{args.truth}: valid truth")
     print(f"ready for `multiscope estimate {args.episode}`")
