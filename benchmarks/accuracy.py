@@ -61,6 +61,10 @@ def main() -> None:
     print(format_comparison(summary, paper, f"{args.tool}, {offsets}, aim {args.aim}, noise {100 * args.noise:g}%, "
                                             f"losses {args.losses}"))
     print(f"contact rate: {100 * summary['contact_rate']:.0f}% of pokes touched the tool {summary['contacts']}")
+    ratio = summary["error_over_bound"]
+    if ratio["tool"]["n"]:
+        print(f"final translation error / its Cramer-Rao bound, mean over trials: tool {ratio['tool']['mean']:.2f}, "
+              f"probe {ratio['probe']['mean']:.2f}")
     for failure in summary["failed"]:
         print(f"FAILED trial seed {failure['seed']}: {failure['error']}")
     print("\nmean error after each poke (tool cm / mean |deg| | probe cm / mean |deg|, contact rate):")

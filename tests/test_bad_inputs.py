@@ -346,7 +346,7 @@ OUT_OF_RANGE = {
     "elite_fraction": 1.0, "delta_c": 0.0, "dropout_noise_gain": 0.5, "estimate": "median",
     "losses": {"wrench": "yes"}, "min_contact_force": -0.1, "refine": "yes", "refine_modes": 0,
     "refine_line_sigma": 0.0, "refine_surface_sigma": 1.0, "refine_angle_sigma_deg": 0.0, "refine_robust_scale": 0.0,
-    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_accept_residual": 0.0,
+    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_accept_residual": 0.0, "refine_model": "likelihood",
 }
 
 

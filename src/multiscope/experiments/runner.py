@@ -130,6 +130,9 @@ def summarize_trials(records: list[dict]) -> dict:
     out["contact_rate"] = contacts.count("tool") / len(contacts)
     out["contacts"] = {kind: contacts.count(kind) for kind in ("tool", "other", "none")}
     out["runtime_s"] = summarize([r["runtime_s"] for r in records])
+    # Error / Cramer-Rao bound: the final translation error over the bound on its RMS, per trial.
+    out["error_over_bound"] = {arm: summarize([r["final"][arm]["trans_err_cm"] / r["bound"][arm]["trans_cm"]
+                                               for r in records if r.get("bound")]) for arm in ("tool", "probe")}
     out["aims"] = sorted({r.get("aim", "truth") for r in records})
     out["failed"] = [{"seed": r["seed"], "error": r["error"]} for r in failed]
     return out

@@ -107,6 +107,23 @@ class ClosedLoop:
                 for arm in ARMS}
 
 
+def _bound(estimator: MultiScope, state, truth, config: EstimatorConfig) -> dict | None:
+    """The Cramér–Rao bound on both poses from the pokes the estimator used (scoring only: it reads the truth)."""
+    from multiscope.estimator.bounds import bound_summary, pose_crlb
+
+    observations = [m.observation for m in state.memory if m.observation is not None]
+    if not observations:
+        return None
+    idx = [ob.action for ob in observations]
+    poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
+    try:
+        cov = pose_crlb(estimator.objects, observations, poses, truth.contact_points_W[idx],
+                        truth.forces_W["tool"][idx], config)
+    except np.linalg.LinAlgError:
+        return None
+    return bound_summary(cov)
+
+
 def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
               models: dict[str, ObjectModel] | None = None,
               on_action: Callable[[int, dict], None] | None = None) -> dict:
@@ -185,6 +202,7 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     if loop is not None:
         loop.sync(episode)
         initial = loop.initial_poses
+        estimator, state = loop.estimator, loop.state
     else:
         used = spec.use_actions if spec.use_actions is not None else list(range(episode.n_actions))
         ests, estimator = estimate_episode(episode, models, config, actions=used,
@@ -194,7 +212,9 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         for a in range(episode.n_actions):
             remember(a, by_action.get(a), None if a in by_action else reasons.get(a, "not used (--use-actions)"))
         initial = estimator.initial_poses
+        state = estimator.state
     t_end = time.perf_counter()
+    bound = _bound(estimator, state, truth, config)
     steps.sort(key=lambda step: step["action"])
     truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
     if last[0] is None:
@@ -221,6 +241,7 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "initial": {arm: np.asarray(initial[arm]).tolist() for arm in ARMS} if initial is not None else None,
         "steps": steps,
         "final": final,
+        "bound": bound,
         "task_success": None,
         "runtime_s": t_end - t_start,
         "timing_s": {"models": t_models - t_start, "simulate": t_end - t_models - estimate_s[0],
