@@ -65,6 +65,10 @@ def main() -> None:
     if ratio["tool"]["n"]:
         print(f"final translation error / its Cramer-Rao bound, mean over trials: tool {ratio['tool']['mean']:.2f}, "
               f"probe {ratio['probe']['mean']:.2f}")
+    cover = summary["coverage_90"]
+    print(f"truth inside the reported 90 % region: tool {100 * cover['tool']['fraction']:.0f}%, probe "
+          f"{100 * cover['probe']['fraction']:.0f}% of {cover['tool']['steps']} steps "
+          f"(median NEES {cover['tool']['median_nees']:.1f} / {cover['probe']['median_nees']:.1f}; 2.4 when calibrated)")
     for failure in summary["failed"]:
         print(f"FAILED trial seed {failure['seed']}: {failure['error']}")
     print("\nmean error after each poke (tool cm / mean |deg| | probe cm / mean |deg|, contact rate):")

@@ -43,6 +43,9 @@ from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
 ARMS = ("tool", "probe")
+#: What the models themselves leave uncertain (m, m, rad), added to a reported covariance: the grid
+#: SDF's error near sharp features (up to ~0.4 mm), a probe tip finer than the grid.
+COVARIANCE_FLOOR = np.array([0.0005, 0.0005, np.deg2rad(0.5)])
 #: Solver evaluations for each restart of the joint refinement (the best is then refined fully).
 RESTART_EVALUATIONS = 40
 
@@ -471,9 +474,19 @@ class MultiScope:
             # mean, so it is kept only when it fits every poke. Without a stated noise the
             # residuals are in units of the model's own floors, and the refinement is kept.
             noisy = any(m.observation.sensor_sigma for m in memory)
-            if best is not None and (not noisy or best.max_residual <= c.refine_accept_residual):
+            if best is not None:
+                # The reported covariance: the refinement's, widened when its residuals are larger than
+                # the stated noise (by their mean square) and, when its mode is not kept, by how far it
+                # lies from the filter's mean (a collapsed particle set is not a belief).
+                inflation = max(1.0, best.rms**2)
+                accepted = not noisy or best.max_residual <= c.refine_accept_residual
+                estimate.covariance = {}
+                for arm in ARMS:
+                    offset = np.zeros(3) if accepted else estimate.poses[arm] - best.poses[arm]
+                    estimate.covariance[arm] = (best.covariance_of(arm) * inflation + np.outer(offset, offset)
+                                                + np.diag(COVARIANCE_FLOOR**2))
+            if best is not None and accepted:
                 estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
-                estimate.covariance = {arm: best.covariance_of(arm) for arm in ARMS}
                 estimate.refined = True
                 # The refined pair joins the carried population in place of the worst.
                 for arm in ARMS:

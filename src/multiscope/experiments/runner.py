@@ -16,6 +16,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Callable, Iterable
 
+import numpy as np
+
 from multiscope import files
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.evaluate import summarize
@@ -130,6 +132,13 @@ def summarize_trials(records: list[dict]) -> dict:
     out["contact_rate"] = contacts.count("tool") / len(contacts)
     out["contacts"] = {kind: contacts.count(kind) for kind in ("tool", "other", "none")}
     out["runtime_s"] = summarize([r["runtime_s"] for r in records])
+    # Calibration: how often the truth lies inside the reported 90 % region, over every step.
+    out["coverage_90"] = {}
+    for arm in ("tool", "probe"):
+        flags = [s[arm]["in_90"] for r in records for s in r["steps"] if s[arm].get("in_90") is not None]
+        nees = [s[arm]["nees"] for r in records for s in r["steps"] if s[arm].get("nees") is not None]
+        out["coverage_90"][arm] = {"fraction": float(np.mean(flags)) if flags else None, "steps": len(flags),
+                                   "median_nees": float(np.median(nees)) if nees else None}
     # Error / Cramer-Rao bound: the final translation error over the bound on its RMS, per trial.
     out["error_over_bound"] = {arm: summarize([r["final"][arm]["trans_err_cm"] / r["bound"][arm]["trans_cm"]
                                                for r in records if r.get("bound")]) for arm in ("tool", "probe")}

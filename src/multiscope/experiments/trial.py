@@ -107,6 +107,32 @@ class ClosedLoop:
                 for arm in ARMS}
 
 
+#: The 90 % quantile of the chi-square distribution with 3 degrees of freedom: a 3-D Gaussian's 90 % region.
+CHI2_3_90 = 6.2514
+
+
+def belief_covariance(estimate: ActionEstimate, arm: str) -> np.ndarray:
+    """``(3, 3)`` the covariance an estimate reports (m, m, rad): the joint refinement's when it ran, else
+    the final particles' weighted covariance."""
+    if estimate.covariance is not None:
+        return np.asarray(estimate.covariance[arm], dtype=float)
+    particles, w = estimate.particles[arm], estimate.weights
+    centred = particles - w @ particles
+    return (centred * w[:, None]).T @ centred + np.diag([1e-12, 1e-12, 1e-12])
+
+
+def normalised_error(estimate: np.ndarray, truth: np.ndarray, covariance: np.ndarray) -> float:
+    """The NEES ``e^T C^-1 e`` of an in-hand pose error ``e = estimate - truth`` (theta wrapped)."""
+    from multiscope.transforms import wrap_angle
+
+    e = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
+    e[2] = wrap_angle(e[2])
+    try:
+        return float(e @ np.linalg.solve(covariance, e))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
 def _bound(estimator: MultiScope, state, truth, config: EstimatorConfig) -> dict | None:
     """The Cramér–Rao bound on both poses from the pokes the estimator used (scoring only: it reads the truth)."""
     from multiscope.estimator.bounds import bound_summary, pose_crlb
@@ -180,7 +206,10 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
                 step[arm] = {"estimate": None, "spread": None, "trans_err_cm": None, "rot_err_deg": None, "particles": []}
                 continue
             trans, rot = pose_errors(current.poses[arm], true_poses[arm])
+            cov = belief_covariance(current, arm)
+            nees = normalised_error(current.poses[arm], true_poses[arm], cov)
             step[arm] = {"estimate": current.poses[arm].tolist(), "spread": current.spread[arm].tolist(),
+                         "covariance": cov.tolist(), "nees": nees, "in_90": bool(nees <= CHI2_3_90),
                          "trans_err_cm": trans, "rot_err_deg": rot, "particles": current.particles[arm].tolist()}
         step["weights"] = current.weights.tolist() if current is not None else []
         steps.append(step)
