@@ -61,7 +61,7 @@ def episode_dir(tmp_path_factory):
     """A simulated hex-key episode of 2 random pokes (episode.json, truth.json)."""
     pytest.importorskip("pybullet")
     out = tmp_path_factory.mktemp("episode")
-    assert main(["simulate", "--tool", "hex_key", "--actions", "2", "--random-offset", "--seed", "4", "--out", str(out)]) == 0
+    assert main(["simulate", "--tool", "hex_key", "--actions", "2", "--random-offset", "--seed", "5", "--out", str(out)]) == 0
     return out
 
 
@@ -346,7 +346,7 @@ OUT_OF_RANGE = {
     "elite_fraction": 1.0, "delta_c": 0.0, "dropout_noise_gain": 0.5, "estimate": "median",
     "losses": {"wrench": "yes"}, "min_contact_force": -0.1, "refine": "yes", "refine_modes": 0,
     "refine_line_sigma": 0.0, "refine_surface_sigma": 1.0, "refine_angle_sigma_deg": 0.0, "refine_robust_scale": 0.0,
-    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_accept_residual": 0.0, "refine_model": "likelihood",
+    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_prior_starts": -1, "refine_accept_residual": 0.0, "refine_model": "likelihood",
 }
 
 
@@ -592,8 +592,11 @@ def test_messages_use_good_grammar(tmp_path, capsys):
 
 
 def test_argparse_errors_are_one_line(capsys):
-    err = assert_user_error(run(capsys, "estimate"), "multiscope estimate: error:", "--out", "see multiscope estimate --help")
+    err = assert_user_error(run(capsys, "estimate", "e.json", "--idle-timeout", "-1"), "multiscope estimate: error:",
+                            "--idle-timeout", "see multiscope estimate --help")
     assert "usage:" not in err
+    assert_user_error(run(capsys, "estimate"), "give an episode file, or --follow DIR")
+    assert_user_error(run(capsys, "estimate", "e.json"), "--out", "required")
     assert_user_error(run(capsys, "no-such-command"), "invalid choice")
 
 

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
-from multiscope.cli.args import action_count, add_aim_option, noise_fraction, particle_count, pose_triple, seed
+from multiscope.cli.args import (action_count, add_aim_option, noise_fraction, particle_count, pose_triple,
+                                 positive_float, seed)
 from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
@@ -27,6 +28,27 @@ def _index_list(text: str) -> list[int]:
     if any(v < 0 for v in values):
         raise argparse.ArgumentTypeError(f"{text!r}: action numbers start at 1")
     return values
+
+
+def _tolerance(text: str):
+    from multiscope.estimator.credible import Tolerance
+
+    try:
+        return Tolerance.parse(text, where="")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).lstrip(": ")) from None
+
+
+def _belief_line(est) -> str:
+    """The belief after an action: each object's mean and its 90 % marginal half-widths (cm, deg)."""
+    from multiscope.estimator.credible import belief_covariance, region_90
+
+    parts = []
+    for arm in ARMS:
+        pose, half = est.poses[arm], region_90(belief_covariance(est, arm))["half_widths"]
+        parts.append(f"{arm} [{100 * pose[0]:.2f} ±{100 * half[0]:.2f} cm, {100 * pose[1]:.2f} ±{100 * half[1]:.2f} cm, "
+                     f"{np.rad2deg(pose[2]):.2f} ±{np.rad2deg(half[2]):.2f}°]")
+    return "  ".join(parts)
 
 
 def _config(args) -> EstimatorConfig:
@@ -138,39 +160,100 @@ def _check_simulator() -> None:
 
 
 def cmd_estimate(args) -> int:
+    if args.follow is not None:
+        return cmd_follow(args)
     from multiscope.episode import load_episode
     from multiscope.estimator.api import estimate_episode, estimate_to_dict
-    from multiscope.estimator.inputs import episode_models
 
+    if args.episode is None:
+        raise ConfigError("estimate: give an episode file, or --follow DIR")
+    if args.out is None:
+        raise ConfigError("estimate: --out: the result JSON to write is required")
     files.check_output_file(args.out, "--out")
     files.check_distinct(args.out, {"the episode it reads": args.episode, "the configuration": args.config,
                                    "the tool mesh": args.tool, "the probe mesh": args.probe}, "--out")
     episode = load_episode(args.episode)
     config = _config(args)
-    overrides = {arm: getattr(args, arm) for arm in ARMS if getattr(args, arm)}
-    if (args.units is not None or args.scale is not None) and not overrides:
-        raise ConfigError("--units/--scale apply to a mesh file given with --tool/--probe; "
-                          f"{args.episode} records its own meshes' scale")
-    models = episode_models(episode, str(args.episode), load_objects(overrides, args) if overrides else None)
+    models = _episode_models(args, episode, str(args.episode))
     print(f"{args.episode}: {episode.n_actions} actions, tool {models['tool'].name}, probe {models['probe'].name}")
 
     def on_action(i, est):
-        t, p = est.poses["tool"], est.poses["probe"]
-        print(f"action {i + 1}: tool [{100 * t[0]:.2f} cm, {100 * t[1]:.2f} cm, {np.rad2deg(t[2]):.2f}°]  "
-              f"probe [{100 * p[0]:.2f} cm, {100 * p[1]:.2f} cm, {np.rad2deg(p[2]):.2f}°]  ({est.runtime_s:.1f} s)",
-              flush=True)
+        print(f"action {est.action + 1}: {_belief_line(est)}  ({est.runtime_s:.1f} s)", flush=True)
 
     estimates, estimator = estimate_episode(episode, models, config, actions=args.use_actions, on_action=on_action,
                                             source=str(args.episode))
     for a, why in estimator.skipped:
         print(f"multiscope estimate: warning: {args.episode}: action {a + 1} skipped: {why}", file=sys.stderr)
-    record = estimate_to_dict(estimates, config, args.use_actions)
+    record = estimate_to_dict(estimates, config, args.use_actions, tolerance=args.tolerance)
     record["skipped"] = [{"action": int(a), "reason": why} for a, why in estimator.skipped]
     record["episode"] = str(args.episode)
     files.write_json(args.out, record)
     for warning in record["warnings"]:
         print(f"multiscope estimate: warning: {warning}", file=sys.stderr)
+    if "more_pokes_needed" in record:
+        print(f"more pokes needed for {100 * args.tolerance.translation:g} cm, {np.rad2deg(args.tolerance.rotation):g}°: {'yes' if record['more_pokes_needed'] else 'no'}")
     print(f"wrote {args.out}")
+    return 0
+
+
+def _episode_models(args, episode, source: str):
+    from multiscope.estimator.inputs import episode_models
+
+    overrides = {arm: getattr(args, arm) for arm in ARMS if getattr(args, arm)}
+    if (args.units is not None or args.scale is not None) and not overrides:
+        raise ConfigError("--units/--scale apply to a mesh file given with --tool/--probe; "
+                          f"{source} records its own meshes' scale")
+    return episode_models(episode, source, load_objects(overrides, args) if overrides else None)
+
+
+def cmd_follow(args) -> int:
+    """``estimate --follow DIR``: update on each action as it lands in DIR/episode.json, print the belief."""
+    import time
+
+    from multiscope.episode import load_episode
+    from multiscope.estimator.api import estimate_to_dict
+    from multiscope.estimator.online import OnlineEstimate
+
+    folder = Path(args.follow)
+    if args.episode is not None:
+        raise ConfigError("estimate: give an episode file or --follow DIR, not both")
+    if not folder.is_dir():
+        raise MultiscopeError(f"{folder}: --follow: no such folder")
+    path = folder / "episode.json"
+    out = Path(args.out) if args.out else folder / "estimate.json"
+    files.check_output_file(out, "--out")
+    config = _config(args)
+    print(f"following {path} (stops after {args.idle_timeout:g} s without a new action, or when {folder / 'done'} "
+          "appears; Ctrl-C to stop)", flush=True)
+    online, stamp, last_change = None, None, time.monotonic()
+    while True:
+        finished = (folder / "done").exists()  # read once more after it appears: the last action may be new
+        now = path.stat().st_mtime_ns if path.exists() else None
+        if now is not None and now != stamp:
+            stamp = now
+            episode = load_episode(path)
+            if online is None:
+                online = OnlineEstimate(episode, _episode_models(args, episode, str(path)), config, source=str(path))
+            n_skipped = len(online.skipped)
+            for est in online.add(episode):
+                print(f"action {est.action + 1}: {_belief_line(est)}  ({est.runtime_s:.2f} s)", flush=True)
+                last_change = time.monotonic()
+            for a, why in online.skipped[n_skipped:]:
+                print(f"multiscope estimate: warning: {path}: action {a + 1} skipped: {why}", file=sys.stderr)
+            if online.estimates:
+                record = estimate_to_dict(online.estimates, config, tolerance=args.tolerance)
+                record["skipped"] = [{"action": int(a), "reason": why} for a, why in online.skipped]
+                record["episode"] = str(path)
+                files.write_json(out, record)
+                if "more_pokes_needed" in record:
+                    print(f"more pokes needed for {100 * args.tolerance.translation:g} cm, {np.rad2deg(args.tolerance.rotation):g}°: "
+                          f"{'yes' if record['more_pokes_needed'] else 'no'}", flush=True)
+        if finished or time.monotonic() - last_change > args.idle_timeout:
+            break
+        time.sleep(args.poll)
+    if online is None or not online.estimates:
+        raise MultiscopeError(f"{path}: no action with a contact arrived")
+    print(f"wrote {out}")
     return 0
 
 
@@ -191,6 +274,8 @@ def cmd_evaluate(args) -> int:
     if not result["steps"]:
         raise MultiscopeError(f"{args.result}: steps: empty (the result holds no estimate)")
     truth = load_truth(args.truth)
+    from multiscope.estimator.credible import CHI2_3_90, normalised_error
+
     rows = []
     for i, step in enumerate(result["steps"]):
         row = {"action": _result_action(step, f"{args.result}: steps[{i}]")}
@@ -198,15 +283,46 @@ def cmd_evaluate(args) -> int:
             estimate = _result_pose(step, arm, f"{args.result}: steps[{i}].{arm}.estimate")
             trans, rot = pose_errors(estimate, np.asarray(truth.poses[arm]))
             row[arm] = {"trans_err_cm": trans, "rot_err_deg": rot}
+            cov = _result_covariance(step, arm, f"{args.result}: steps[{i}].{arm}.covariance")
+            if cov is not None:
+                nees = normalised_error(estimate, np.asarray(truth.poses[arm]), cov)
+                row[arm].update({"nees": nees, "in_90": bool(nees <= CHI2_3_90)})
         rows.append(row)
-    print(f"{'action':<7} {'tool cm':>8} {'tool deg':>9} {'probe cm':>9} {'probe deg':>9}")
+    calibrated = all("nees" in row[arm] for row in rows for arm in ARMS)
+    print(f"{'action':<7} {'tool cm':>8} {'tool deg':>9} {'probe cm':>9} {'probe deg':>9}"
+          + (f" {'tool NEES':>10} {'probe NEES':>10}" if calibrated else ""))
     for row in rows:
-        print(f"{row['action'] + 1:<7} {row['tool']['trans_err_cm']:8.2f} {row['tool']['rot_err_deg']:+9.2f} "
-              f"{row['probe']['trans_err_cm']:9.2f} {row['probe']['rot_err_deg']:+9.2f}")
+        line = (f"{row['action'] + 1:<7} {row['tool']['trans_err_cm']:8.2f} {row['tool']['rot_err_deg']:+9.2f} "
+                f"{row['probe']['trans_err_cm']:9.2f} {row['probe']['rot_err_deg']:+9.2f}")
+        if calibrated:
+            line += "".join(f" {row[arm]['nees']:9.1f}{'' if row[arm]['in_90'] else '!'}" for arm in ARMS)
+        print(line)
+    summary = {}
+    if calibrated:
+        summary = {arm: {"fraction": float(np.mean([row[arm]["in_90"] for row in rows])),
+                         "median_nees": float(np.median([row[arm]["nees"] for row in rows]))} for arm in ARMS}
+        print(f"truth inside the reported 90 % region: tool {sum(r['tool']['in_90'] for r in rows)} of {len(rows)}, "
+              f"probe {sum(r['probe']['in_90'] for r in rows)} of {len(rows)} steps ('!' marks a miss; NEES is "
+              f"chi-square with 3 degrees of freedom when the belief is calibrated: median 2.4, 90 % below {CHI2_3_90:.2f})")
     if args.json:
-        files.write_json(args.json, {"steps": rows, "final": rows[-1]})
+        files.write_json(args.json, {"steps": rows, "final": rows[-1], "coverage_90": summary or None})
         print(f"wrote {args.json}")
     return 0
+
+
+def _result_covariance(step: dict, arm: str, where: str) -> np.ndarray | None:
+    """A step's ``(3, 3)`` covariance for ``arm`` (None in a result written before they were reported), checked."""
+    value = step[arm].get("covariance")
+    if value is None:
+        return None
+    try:
+        cov = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        cov = None
+    if cov is None or cov.shape != (3, 3) or not np.isfinite(cov).all() or not np.allclose(cov, cov.T, atol=1e-12) \
+            or np.linalg.eigvalsh(cov).min() <= 0:
+        raise MultiscopeError(f"{where}: expected a symmetric positive definite 3 x 3 matrix")
+    return cov
 
 
 def _result_action(step, where: str) -> int:
@@ -271,8 +387,16 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("estimate", help="estimate both in-hand poses from an episode file",
                               description="Run MultiSCOPE on an episode (simulated or recorded).")
-    p.add_argument("episode", type=Path, help="episode.json")
-    p.add_argument("--out", required=True, help="result JSON to write")
+    p.add_argument("episode", type=Path, nargs="?", help="episode.json")
+    p.add_argument("--out", help="result JSON to write (with --follow, default DIR/estimate.json)")
+    p.add_argument("--follow", type=Path, metavar="DIR",
+                   help="update as actions arrive in DIR/episode.json (rewritten by the recorder), printing the "
+                        "belief after each; stops when DIR/done appears or after --idle-timeout")
+    p.add_argument("--idle-timeout", type=positive_float, default=60.0,
+                   help="with --follow: stop after this many seconds without a new action (default 60)")
+    p.add_argument("--poll", type=positive_float, default=0.2, help=argparse.SUPPRESS)
+    p.add_argument("--tolerance", type=_tolerance,
+                   help="say whether more pokes are needed: the 90%% regions must lie within this, e.g. 0.2cm,1deg")
     p.add_argument("--tool", help="override the episode's tool model (name or mesh)")
     p.add_argument("--probe", help="override the episode's probe model (name or mesh)")
     p.add_argument("--seed", type=seed, help="estimator seed (default: the config's seed, 0)")

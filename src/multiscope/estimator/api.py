@@ -16,6 +16,7 @@ import numpy as np
 from multiscope.episode import Episode
 from multiscope.errors import EpisodeError
 from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.credible import Tolerance, belief_covariance, more_pokes_needed, region_90
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.inputs import check_estimation_inputs
 from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope, ObjectSetup
@@ -25,7 +26,7 @@ from multiscope.prior import DEFAULT_PRIOR, PoseBox
 from multiscope.robot.hand import GraspRule
 
 RESULT_FORMAT = "multiscope.estimate"
-RESULT_VERSION = 1
+RESULT_VERSION = 2  # 2: covariance, region_90 and more_pokes_needed
 
 #: The pair score is a sum of losses each divided by its noise-widened scale, so it
 #: grows with every action. On simulated episodes whose data are right (4 tools,
@@ -88,40 +89,58 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
             (:func:`multiscope.estimator.inputs.check_estimation_inputs`).
     """
     config = (config or EstimatorConfig()).validate()
-    prior = prior or DEFAULT_PRIOR
-    check_estimation_inputs(episode, models, source, prior)
-    setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm])
-              for arm in ARMS}
+    estimator = episode_estimator(episode, models, config, prior=prior, source=source)
     skipped: list[tuple[int, str]] = []
     observations = observations_from_episode(episode, config, actions=actions, source=source, skipped=skipped)
     if not observations:
         raise EpisodeError(f"{source}: no action made contact ({'; '.join(f'action {a + 1}: {why}' for a, why in skipped[:3])})")
-    estimator = MultiScope(setups, config)
     estimator.skipped = skipped
     return estimator.run(observations, on_action=on_action), estimator
 
 
-def estimate_to_dict(estimates: list[ActionEstimate], config: EstimatorConfig, actions: list[int] | None = None) -> dict:
-    """A JSON-ready record of the estimates (poses in m and rad, as ``[x, z, theta]``)."""
+def episode_estimator(episode: Episode, models: dict[str, ObjectModel], config: EstimatorConfig,
+                      *, prior: dict[str, PoseBox] | None = None, source: str = "episode") -> MultiScope:
+    """The estimator for an episode's objects and grippers (its inputs checked), before any action."""
+    prior = prior or DEFAULT_PRIOR
+    check_estimation_inputs(episode, models, source, prior)
+    setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm])
+              for arm in ARMS}
+    return MultiScope(setups, config)
+
+
+def estimate_to_dict(estimates: list[ActionEstimate], config: EstimatorConfig, actions: list[int] | None = None,
+                     tolerance: Tolerance | None = None) -> dict:
+    """A JSON-ready record of the estimates (poses in m and rad, as ``[x, z, theta]``).
+
+    Each step and the final estimate give each object's ``covariance`` (``3 x 3``, the same
+    order and units) and its ``region_90`` (:func:`multiscope.estimator.credible.region_90`);
+    with a ``tolerance`` the record says whether the final belief still needs pokes
+    (``more_pokes_needed``: a 90 % region reaches beyond it).
+    """
     steps = []
     for i, est in enumerate(estimates):
-        steps.append({
-            "action": int(est.action) if est.action >= 0 else (int(actions[i]) if actions is not None else i),
-            **{arm: {"estimate": est.poses[arm].tolist(), "spread": est.spread[arm].tolist(),
-                     "contact_E": est.contact_E[arm].tolist()} for arm in ARMS},
-            "score": est.score if np.isfinite(est.score) else None,
-            "memory_dropout": est.dropped,
-            "runtime_s": est.runtime_s,
-        })
+        step = {"action": int(est.action) if est.action >= 0 else (int(actions[i]) if actions is not None else i)}
+        for arm in ARMS:
+            cov = belief_covariance(est, arm)
+            step[arm] = {"estimate": est.poses[arm].tolist(), "covariance": cov.tolist(), "region_90": region_90(cov),
+                         "spread": est.spread[arm].tolist(), "contact_E": est.contact_E[arm].tolist()}
+        step.update({"score": est.score if np.isfinite(est.score) else None, "memory_dropout": est.dropped,
+                     "runtime_s": est.runtime_s})
+        steps.append(step)
     final = estimates[-1] if estimates else None
     fit = fit_report(estimates)
-    return {
+    record = {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
         "steps": steps,
-        "final": {arm: {"estimate": final.poses[arm].tolist(), "spread": final.spread[arm].tolist()} for arm in ARMS}
-        if final else None,
+        "final": {arm: {k: steps[-1][arm][k] for k in ("estimate", "covariance", "region_90", "spread")}
+                  for arm in ARMS} if final else None,
         "fit": fit,
         "warnings": [fit["warning"]] if "warning" in fit else [],
         "config": config.to_dict(),
     }
+    if tolerance is not None and final is not None:
+        record["tolerance"] = {"translation_m": tolerance.translation, "rotation_rad": tolerance.rotation}
+        record["more_pokes_needed"] = more_pokes_needed({arm: belief_covariance(final, arm) for arm in ARMS},
+                                                        tolerance)
+    return record

@@ -247,18 +247,19 @@ class MultiScope:
     def _valid(self, arm: str, poses: np.ndarray) -> np.ndarray:
         return self.objects[arm].grasp.valid(poses)
 
-    def sample_prior(self, arm: str, n: int) -> np.ndarray:
-        """``n`` grasp-valid poses drawn uniformly from the arm's prior box."""
+    def sample_prior(self, arm: str, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``n`` grasp-valid poses drawn uniformly from the arm's prior box (from ``rng``, default the filter's)."""
+        rng = self.rng if rng is None else rng
         box = self.objects[arm].prior
         out = np.empty((0, 3))
         for _ in range(50):
-            cand = box.sample(self.rng, max(2 * n, 16))
+            cand = box.sample(rng, max(2 * n, 16))
             out = np.concatenate([out, cand[self._valid(arm, cand)]])
             if len(out) >= n:
                 return out[:n]
         if len(out) == 0:
             raise EpisodeError(f"{arm}: no pose in the prior is a valid grasp of {self.objects[arm].geometry.name}")
-        return out[self.rng.integers(0, len(out), n)]
+        return out[rng.integers(0, len(out), n)]
 
     def _noise(self, arm: str, poses: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """The noise model: Gaussian steps, reflected into the prior box; invalid grasps keep their parent."""
@@ -475,16 +476,9 @@ class MultiScope:
             # residuals are in units of the model's own floors, and the refinement is kept.
             noisy = any(m.observation.sensor_sigma for m in memory)
             if best is not None:
-                # The reported covariance: the refinement's, widened when its residuals are larger than
-                # the stated noise (by their mean square) and, when its mode is not kept, by how far it
-                # lies from the filter's mean (a collapsed particle set is not a belief).
-                inflation = max(1.0, best.rms**2)
                 accepted = not noisy or best.max_residual <= c.refine_accept_residual
-                estimate.covariance = {}
-                for arm in ARMS:
-                    offset = np.zeros(3) if accepted else estimate.poses[arm] - best.poses[arm]
-                    estimate.covariance[arm] = (best.covariance_of(arm) * inflation + np.outer(offset, offset)
-                                                + np.diag(COVARIANCE_FLOOR**2))
+                centre = best.poses if accepted else estimate.poses
+                estimate.covariance = {arm: mixture_covariance(self.refinements, arm, centre[arm]) for arm in ARMS}
             if best is not None and accepted:
                 estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
                 estimate.refined = True
@@ -552,18 +546,29 @@ class MultiScope:
         with the other (the probe about its tip), over its prior's range.
         """
         best = None
+        self.refinements = []
 
-        def consider(start: dict, budget: int | None = None) -> Refinement | None:
+        def consider(start: dict, budget: int | None = None, candidate: bool = True) -> Refinement | None:
             nonlocal best
             result = refine(self.objects, observations, start, self.config, max_evaluations=budget)
             if result is None or not all(self._valid(arm, result.poses[arm][None])[0] for arm in ARMS):
                 return None
-            if best is None or result.cost < best.cost:
+            self.refinements.append(result)
+            if candidate and (best is None or result.cost < best.cost):
                 best = result
             return result
 
         for start in modes:
             consider(start)
+        # A few starts from anywhere in the prior: where the pokes so far leave a curved valley
+        # (one poke fixes little), they land along it, and the reported covariance spans it. They
+        # widen the belief only: where the pokes leave the poses ambiguous, the filter's modes
+        # (which weigh the memory and the pair losses too) choose the estimate.
+        # Their own stream (seed, poke count): the filter's draws are the same with or without them.
+        rng = np.random.default_rng([self.config.seed, len(observations)])
+        for _ in range(self.config.refine_prior_starts):
+            consider({arm: self.sample_prior(arm, 1, rng)[0] for arm in ARMS}, budget=RESTART_EVALUATIONS,
+                     candidate=False)
         from_previous = consider(previous) if previous is not None else None
         # With stated sensor noise a 3-sigma residual is common: restart only beyond the acceptance limit.
         noisy = any(ob.sensor_sigma for ob in observations)
@@ -637,6 +642,26 @@ class MultiScope:
             idx = (ev.pair_t if arm == "tool" else ev.pair_p)[keep]
             contact[arm] = w @ ev.contact_E[arm][idx]
         return ActionEstimate(out_pose, spread, particles, w, contact, float(np.min(score)), dropped, runtime, dict(self.timers))
+
+
+def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` the belief's covariance about ``centre``: the refinements as a mixture of Laplace modes.
+
+    Each result ``k`` is a Gaussian ``N(mu_k, C_k)`` of weight ``exp(-cost_k)`` (its
+    likelihood; the Laplace evidence's ``sqrt(det C_k)`` is left out, as the short-budget
+    restarts have not all converged and their widths are not a mode's); the mixture's second moment about
+    ``centre`` is ``sum_k w_k (C_k + d_k d_k^T)`` with ``d_k = mu_k - centre``.
+    The models' own floor (:data:`COVARIANCE_FLOOR`) is added: a collapsed particle set, or
+    one sharp mode, is not a belief.
+    """
+    costs = np.array([r.cost for r in results])
+    w = np.exp(-(costs - costs.min()))
+    w /= w.sum()
+    out = np.diag(COVARIANCE_FLOOR**2)
+    for wk, r in zip(w, results):
+        d = r.poses[arm] - centre
+        out = out + wk * (r.covariance_of(arm) + np.outer(d, d))
+    return out
 
 
 def _weights(score: np.ndarray) -> np.ndarray:

@@ -180,45 +180,63 @@ class _Problem:
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         return self._terms(x, True)[1].reshape(8 * self.n, -1)
 
-    def initial_contacts(self, poses: dict[str, np.ndarray], observations) -> np.ndarray:
-        """Start each contact where the tool arm's line enters the tool under ``poses`` (else the line's nearest point)."""
-        geo = self.objects["tool"].geometry
-        out = np.empty((self.n, 3))
-        for i, ob in enumerate(observations):
-            r0, d = L.line_of_action(ob.wrench["tool"])
-            pts_E, _, hit = L.line_entry_points(r0, d, pose2d_to_matrix(poses["tool"])[None], geo.sdf, geo.center_O,
-                                                geo.radius)
-            point_E = pts_E[0] if hit[0] else r0
-            W_T_E = ob.W_T_E["tool"]
-            out[i] = W_T_E[:3, :3] @ point_E + W_T_E[:3, 3]
+    def point_residuals(self, poses: dict[str, np.ndarray], points_W: np.ndarray, poke: np.ndarray,
+                        cones: bool = True) -> np.ndarray:
+        """``(m, 8)`` the residual rows (as :meth:`_terms`) of candidate contacts ``points_W (m, 3)`` for pokes
+        ``poke (m,)``; the cone rows are left 0 without ``cones`` (the costly part)."""
+        cone = np.arctan(self.config.mu)
+        out = np.zeros((len(points_W), 8))
+        for k, arm in enumerate(ARMS):
+            x_a, z_a, theta = poses[arm]
+            R_T = rot_y(theta).T
+            c_E = np.einsum("nij,nj->ni", self.E_R_W[arm][poke], points_W - self.E_t_W[arm][poke])
+            c_O = (c_E - np.array([x_a, 0.0, z_a])) @ R_T.T
+            sdf = self.objects[arm].geometry.sdf
+            distance = sdf(c_O)[0]  # the compiled grid query: many points at once
+            delta = points_W - self.line_point[arm][poke]
+            out[:, 2 * k:2 * k + 2] = (np.einsum("nkj,nj->nk", self.line_basis[arm][poke], delta)
+                                       / self.line_sigma[arm][poke][:, None])
+            out[:, 4 + k] = distance / self.config.refine_surface_sigma
+            if cones:
+                beyond, _ = self.objects[arm].geometry.cone_violation(c_O, self.force_E[arm][poke] @ R_T.T, cone)
+                out[:, 6 + k] = beyond / self.angle_sigma[arm][poke]
         return out
 
-    def reseated_contacts(self, poses: dict[str, np.ndarray], observations, contacts: np.ndarray,
-                          which: np.ndarray) -> np.ndarray:
-        """``contacts`` with those in ``which`` moved to where both objects can take the force.
+    def seated_contacts(self, poses: dict[str, np.ndarray], which: np.ndarray | None = None,
+                        contacts: np.ndarray | None = None, shortlist: int = 48) -> np.ndarray:
+        """Each poke's contact (W) at the surface sample of either object, under ``poses``, that best explains it.
 
-        On each object, the surface sample (edges included) nearest that arm's measured line
-        among those whose (widened) friction cone holds the measured force; the contact goes
-        midway between the two. What CPFGrasp's best particle would be: a way off a facet the
-        solver cannot leave (its cone test changes in steps, so it has no slope to follow).
+        Candidates are both objects' surface samples (edges included) placed in the world at
+        each poke; the one with the smallest whitened cost (both measured lines, both
+        surfaces, both friction cones) is the contact (the cones are tested on the
+        ``shortlist`` best by the other terms). The solver moves a contact smoothly along a
+        line but cannot carry it across facets (the cone test changes in steps), so a contact
+        is seated here, where it starts and again when it is stuck, instead of at the first
+        point where one arm's line enters the tool (which the force noise can put on the
+        wrong facet). ``which`` (bool ``(n,)``) limits the pokes seated; the others keep
+        ``contacts``.
         """
-        cone = np.arctan(self.config.mu)
-        out = contacts.copy()
-        for i in np.flatnonzero(which):
-            ob = observations[i]
-            out[i] = 0.0
-            for arm in ARMS:
-                geo = self.objects[arm].geometry
-                r0, d = L.line_of_action(ob.wrench[arm])
-                E_T_O = pose2d_to_matrix(poses[arm])
-                pts_E = geo.points_O @ E_T_O[:3, :3].T + E_T_O[:3, 3]
-                rel = pts_E - r0
-                off = np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)
-                angle = np.arccos(np.clip(-((geo.normals_O @ E_T_O[:3, :3].T) @ d), -1.0, 1.0))
-                fits = angle <= cone + geo.cone_extra
-                k = int(np.argmin(np.where(fits, off, np.inf))) if fits.any() else int(np.argmin(off))
-                W_T_E = ob.W_T_E[arm]
-                out[i] += 0.5 * (W_T_E[:3, :3] @ pts_E[k] + W_T_E[:3, 3])
+        out = np.empty((self.n, 3)) if contacts is None else contacts.copy()
+        pokes = np.arange(self.n) if which is None else np.flatnonzero(which)
+        if not len(pokes):
+            return out
+        per_poke = []
+        for arm in ARMS:
+            E_T_O = pose2d_to_matrix(poses[arm])
+            pts_E = self.objects[arm].geometry.points_O @ E_T_O[:3, :3].T + E_T_O[:3, 3]
+            # E -> W at each poke: p_W = W_R_E p_E + t, with W_R_E = E_R_W^T.
+            per_poke.append(np.einsum("mj,nji->nmi", pts_E, self.E_R_W[arm][pokes])
+                            + self.E_t_W[arm][pokes][:, None, :])
+        points = np.concatenate(per_poke, axis=1)  # (len(pokes), M, 3)
+        m = points.shape[1]
+        poke_of = np.repeat(pokes, m)
+        partial = np.sum(self.point_residuals(poses, points.reshape(-1, 3), poke_of, cones=False) ** 2, axis=1)
+        k = min(shortlist, m)
+        short = np.argpartition(partial.reshape(len(pokes), m), k - 1, axis=1)[:, :k]  # (len(pokes), k)
+        chosen = points[np.arange(len(pokes))[:, None], short].reshape(-1, 3)
+        full = np.sum(self.point_residuals(poses, chosen, np.repeat(pokes, k)) ** 2, axis=1).reshape(len(pokes), k)
+        best = short[np.arange(len(pokes)), np.argmin(full, axis=1)]
+        out[pokes] = points[np.arange(len(pokes)), best]
         return out
 
 
@@ -265,8 +283,8 @@ class _WrenchProblem(_Problem):
         return x[6:].reshape(self.n, 6)[:, 3:]
 
     def initial_params(self, poses: dict[str, np.ndarray], observations) -> np.ndarray:
-        """Contacts where the tool arm's line enters the tool; forces as the tool arm measured them (W)."""
-        contacts = self.initial_contacts(poses, observations)
+        """Contacts seated as in the lines model (:meth:`_Problem.seated_contacts`); forces as the tool arm measured them (W)."""
+        contacts = _Problem(self.objects, observations, self.config).seated_contacts(poses)
         forces = np.einsum("nji,nj->ni", self.E_R_W["tool"], self.gamma["tool"][:, :3])  # R_t F_t
         return np.concatenate([contacts, forces], axis=1)
 
@@ -351,13 +369,14 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
     """
     if not observations:
         return None
+    seater = _Problem(objects, observations, config)
     if config.refine_model == "wrench":
         problem = _WrenchProblem(objects, observations, config)
         params0 = problem.initial_params(start, observations)
         param_scale = np.tile([0.005, 0.005, 0.005, 0.3, 0.3, 0.3], problem.n)
     else:
         problem = _Problem(objects, observations, config)
-        contacts0 = problem.initial_contacts(start, observations)
+        contacts0 = seater.seated_contacts(start)
         # Each line's noise is evaluated at the starting contact's distance from that arm's E.
         levers = {arm: np.array([np.linalg.norm(ob.W_T_E[arm][:3, :3].T @ (c - ob.W_T_E[arm][:3, 3]))
                                  for ob, c in zip(observations, contacts0)]) for arm in ARMS}
@@ -404,7 +423,7 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
             break
         poses_now, contacts_now = problem.unpack(result.x)
         params = result.x[6:].reshape(problem.n, per_poke).copy()
-        params[:, :3] = problem.reseated_contacts(poses_now, observations, contacts_now, stuck)
+        params[:, :3] = seater.seated_contacts(poses_now, stuck, contacts_now)
         x1 = np.concatenate([result.x[:6], params.ravel()])
         again = solve(x1)
         if again.cost >= result.cost:

@@ -28,6 +28,7 @@ import numpy as np
 from multiscope.episode import Episode
 from multiscope.estimator.api import object_setup
 from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.credible import CHI2_3_90, belief_covariance, normalised_error
 from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope
 from multiscope.estimator.observations import observations_from_episode
 from multiscope.experiments.evaluate import pose_errors
@@ -105,32 +106,6 @@ class ClosedLoop:
         spread = self.last.covariance or self.last.spread
         return {arm: PoseBelief.from_estimate(self.last.poses[arm], spread[arm], DEFAULT_PRIOR[arm], self.rng)
                 for arm in ARMS}
-
-
-#: The 90 % quantile of the chi-square distribution with 3 degrees of freedom: a 3-D Gaussian's 90 % region.
-CHI2_3_90 = 6.2514
-
-
-def belief_covariance(estimate: ActionEstimate, arm: str) -> np.ndarray:
-    """``(3, 3)`` the covariance an estimate reports (m, m, rad): the joint refinement's when it ran, else
-    the final particles' weighted covariance."""
-    if estimate.covariance is not None:
-        return np.asarray(estimate.covariance[arm], dtype=float)
-    particles, w = estimate.particles[arm], estimate.weights
-    centred = particles - w @ particles
-    return (centred * w[:, None]).T @ centred + np.diag([1e-12, 1e-12, 1e-12])
-
-
-def normalised_error(estimate: np.ndarray, truth: np.ndarray, covariance: np.ndarray) -> float:
-    """The NEES ``e^T C^-1 e`` of an in-hand pose error ``e = estimate - truth`` (theta wrapped)."""
-    from multiscope.transforms import wrap_angle
-
-    e = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
-    e[2] = wrap_angle(e[2])
-    try:
-        return float(e @ np.linalg.solve(covariance, e))
-    except np.linalg.LinAlgError:
-        return float("inf")
 
 
 def _bound(estimator: MultiScope, state, truth, config: EstimatorConfig) -> dict | None:

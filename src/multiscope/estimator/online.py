@@ -1,0 +1,64 @@
+"""The estimator fed poke by poke, as a robot records them (``multiscope estimate --follow``).
+
+:class:`OnlineEstimate` holds the filter state between pokes. Each call to
+:meth:`OnlineEstimate.add` takes the episode as it stands now (the robot's
+recorder rewrites ``episode.json`` as actions arrive, through a temporary file
+and a rename) and runs one :meth:`~multiscope.estimator.multiscope.MultiScope.update`
+for each action it has not seen; an action with no contact is skipped, as the
+batch estimate does. The estimates are those of ``multiscope estimate`` on the
+same actions, to the bit.
+"""
+
+from __future__ import annotations
+
+from multiscope.episode import Episode
+from multiscope.errors import EpisodeError
+from multiscope.estimator.api import episode_estimator
+from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.multiscope import ActionEstimate
+from multiscope.estimator.observations import observations_from_episode
+from multiscope.models.object_model import ObjectModel
+
+
+class OnlineEstimate:
+    """Both beliefs, updated as each new action of an episode arrives."""
+
+    def __init__(self, episode: Episode, models: dict[str, ObjectModel], config: EstimatorConfig,
+                 source: str = "episode"):
+        self.config, self.source, self.models = config.validate(), source, models
+        self.estimator = episode_estimator(episode, models, self.config, source=source)
+        self.estimator.skipped = []
+        self.state = self.estimator.init_state()
+        self.estimates: list[ActionEstimate] = []
+        self.seen = 0  # actions of the episode taken in (used or skipped)
+        self._robot = episode.robot
+
+    @property
+    def skipped(self) -> list[tuple[int, str]]:
+        return self.estimator.skipped
+
+    def add(self, episode: Episode) -> list[ActionEstimate]:
+        """Update on the actions of ``episode`` beyond those seen; returns the new estimates (maybe none).
+
+        Raises:
+            EpisodeError: the episode lost actions, or its robot changed, since the last call.
+        """
+        if episode.n_actions < self.seen:
+            raise EpisodeError(f"{self.source}: holds {episode.n_actions} actions, fewer than the {self.seen} "
+                               "already estimated (was it restarted? start a new estimate)")
+        if episode.robot != self._robot:
+            raise EpisodeError(f"{self.source}: robot description changed between updates")
+        new = list(range(self.seen, episode.n_actions))
+        if not new:
+            return []
+        skipped: list[tuple[int, str]] = []
+        observations = observations_from_episode(episode, self.config, actions=new, source=self.source,
+                                                 skipped=skipped)
+        self.estimator.skipped.extend(skipped)
+        self.seen = episode.n_actions
+        out = []
+        for ob in observations:
+            self.state, estimate = self.estimator.update(self.state, ob)
+            self.estimates.append(estimate)
+            out.append(estimate)
+        return out
