@@ -26,7 +26,14 @@ def test_wrench_trial_ends_much_closer_than_the_prior_spread():
         assert final["trans_err_cm"] == pytest.approx(pose_errors(np.array(final["estimate"]), truth)[0])
         assert final["trans_err_cm"] < 0.3 * prior_err, (arm, final, prior_err)
         assert abs(final["rot_err_deg"]) < 0.3 * prior_rot, (arm, final, prior_rot)
-    assert record["task_success"] is None
+    # The bolt task, redone here from the record's final estimate and truth, gives the recorded outcome.
+    from multiscope.models import load_model
+    from multiscope.task import task_for_trial
+
+    outcome = task_for_trial(load_model("wrench"), np.array(record["final"]["tool"]["estimate"]),
+                             np.array(record["truth"]["tool"]))
+    assert isinstance(record["task_success"], bool) and record["task_success"] == outcome.success
+    assert record["task"]["reason"] == outcome.reason
 
 
 def test_trial_command_prints_errors_and_writes_json_and_picture(tmp_path, capsys):
@@ -41,6 +48,8 @@ def test_trial_command_prints_errors_and_writes_json_and_picture(tmp_path, capsy
     for key in ("truth", "steps", "final", "runtime_s", "config"):
         assert key in record
     assert set(record["steps"][0]["tool"]) >= {"estimate", "trans_err_cm", "rot_err_deg"}
+    assert record["task_success"] is None and record["task"] is None  # the pawl has no task
+    assert "task   none for pawl" in text
     assert out_png.read_bytes()[:4] == b"\x89PNG" and out_png.stat().st_size > 20_000
 
 

@@ -118,6 +118,9 @@ def cmd_trial(args) -> int:
           f"probe {f['probe']['trans_err_cm']:.2f} cm {f['probe']['rot_err_deg']:+.2f}°   "
           f"({record['runtime_s']:.1f} s: simulate {record['timing_s']['simulate']:.1f} s, "
           f"estimate {record['timing_s']['estimate']:.1f} s)")
+    task = record.get("task")
+    print(f"task   {task['target']}: {'SUCCESS' if task['success'] else 'FAILURE'}: {task['reason']}" if task
+          else f"task   none for {record['tool']} (only the wrench has one: task_success is null)")
     if args.json:
         files.write_json(args.json, record)
         print(f"wrote {args.json}")

@@ -12,6 +12,10 @@ How each poke is aimed is the trial's ``aim`` (:mod:`multiscope.planning.belief`
 - ``truth``: the oracle, planned from the true poses (the paper's protocol with
   its zero offsets, and comparisons).
 
+The record's ``task_success`` is the bolt task (:mod:`multiscope.task`) done with the
+final tool estimate: true or false for the wrench, None (null) for a tool without a
+jaw; ``task`` holds the outcome (why, how far in, how much clearance).
+
 A poke that touched nothing gives the estimator nothing (it is skipped from the
 wrench, as a robot would); the trial still records it, with what it touched, and
 the estimate stays where it was.
@@ -37,11 +41,12 @@ from multiscope.planning.belief import DEFAULT_AIM, PoseBelief
 from multiscope.errors import ConfigError
 from multiscope.planning.targets import has_named_targets, named_specs
 from multiscope.prior import DEFAULT_PRIOR
+from multiscope.task import task_for_trial
 
 DEFAULT_CHOSEN_ACTIONS = 5  # pokes for a tool without a named set
 
 TRIAL_FORMAT = "multiscope.trial"
-TRIAL_VERSION = 2
+TRIAL_VERSION = 3  # 3: task_success filled (the bolt task) and the task's outcome under "task"
 
 
 @dataclass
@@ -253,6 +258,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
                            f"({'; '.join(s.get('detail', s['contact']) for s in steps)})")
     contacts = [s["contact"] for s in steps]
     final = {arm: {k: steps[-1][arm][k] for k in ("estimate", "spread", "trans_err_cm", "rot_err_deg")} for arm in ARMS}
+    # The bolt task with the final tool estimate (paper Sec. IV-D); None for a tool without a jaw.
+    task = task_for_trial(models["tool"], np.asarray(final["tool"]["estimate"]), truth_poses["tool"])
     return {
         "format": TRIAL_FORMAT,
         "version": TRIAL_VERSION,
@@ -271,7 +278,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "steps": steps,
         "final": final,
         "bound": bound,
-        "task_success": None,
+        "task_success": None if task is None else bool(task.success),
+        "task": None if task is None else task.to_dict(),
         "runtime_s": t_end - t_start,
         "timing_s": {"models": t_models - t_start, "simulate": t_end - t_models - estimate_s[0],
                      "estimate": estimate_s[0]},
