@@ -3,45 +3,70 @@
 Each finished trial is written at once to ``OUT/trials/<key>.json`` (atomically:
 a temporary file, then a rename), so an interrupted run keeps everything it
 finished, and a rerun with the same arguments skips the trials already on disk.
+The key names the trial and ends in a digest of everything its record depends
+on: the whole estimator configuration, the trial's spec (tool, seed, offsets,
+aim, noise, actions), the caller's context (the reproduction's protocol, whether
+particles are kept), the package version and the record format; any change
+there reruns the trial. A trial that raises is recorded as failed, with its
+error, and the sweep goes on (a rerun keeps it unless ``retry_failed``).
+
+Where the trials run is an executor (:mod:`multiscope.experiments.executors`):
+this process, local processes, or Ray; the records are the same.
 ``summarize_trials`` reads them back into mean ± stdev per object, beside the
 paper's figures from ``data/paper_results.json``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Callable, Iterable
 
 import numpy as np
 
 from multiscope import files
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.evaluate import summarize
-from multiscope.experiments.trial import TrialSpec, run_trial
+from multiscope.experiments.trial import TRIAL_VERSION, TrialSpec, run_trial
 
 PAPER_RESULTS = Path(__file__).with_name("data") / "paper_results.json"
 
+#: Fields of a record that say how long it took, not what it found: the only ones that differ
+#: between two runs of the same trial (in one process, many, or on Ray).
+TIMING_FIELDS = ("runtime_s", "timing_s", "stage_s")
 
-def trial_key(spec: TrialSpec, config: EstimatorConfig) -> str:
+
+def digest(payload: dict) -> str:
+    """A short stable digest of a JSON-able payload, with the package version mixed in."""
+    from multiscope import __version__
+
+    text = json.dumps({**payload, "version": __version__}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+def trial_key(spec: TrialSpec, config: EstimatorConfig, context: dict | None = None) -> str:
     """A file-name-safe key naming what a trial depends on.
 
     Readable parts (tool, seed, offsets, actions, aim, noise, losses) and a digest of
-    the whole estimator configuration, the trial's spec and the package version, so a
-    rerun with any other setting never picks up these records.
+    the whole estimator configuration, the trial's spec, ``context`` (e.g. the
+    protocol), the record format and the package version, so a rerun with any other
+    setting never picks up these records.
     """
-    from multiscope import __version__
-
     offset = "random" if spec.random_offset else ("zero" if spec.offset is None else "_".join(f"{v:g}" for v in spec.offset))
     actions = "all" if spec.use_actions is None else "-".join(str(a + 1) for a in spec.use_actions)
-    payload = json.dumps({"config": config.to_dict(), "spec": dataclasses.asdict(spec), "version": __version__},
-                         sort_keys=True, default=str)
-    digest = hashlib.sha256(payload.encode()).hexdigest()[:10]
+    payload = {"config": config.to_dict(), "spec": dataclasses.asdict(spec), "context": context or {},
+               "trial_version": TRIAL_VERSION}
     return (f"{Path(spec.tool).stem}_{Path(spec.probe).stem}_seed{spec.seed}_off-{offset}_act-{spec.actions}-{actions}"
-            f"_aim-{spec.aim}_noise{spec.noise:g}_loss-{config.losses.letters().replace('+', '')}_{digest}")
+            f"_aim-{spec.aim}_noise{spec.noise:g}_loss-{config.losses.letters().replace('+', '')}_{digest(payload)}")
+
+
+def failed_record(error: BaseException | str, **fields) -> dict:
+    """The record of a job that raised: ``failed`` true, its error in one line, and what names it."""
+    text = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
+    return {"format": "multiscope.trial", "failed": True, "error": " ".join(str(text).split()), **fields}
 
 
 def _run_one(spec: TrialSpec, config: EstimatorConfig, keep_particles: bool) -> dict:
@@ -49,8 +74,7 @@ def _run_one(spec: TrialSpec, config: EstimatorConfig, keep_particles: bool) -> 
     try:
         record = run_trial(spec, config)
     except Exception as exc:  # noqa: BLE001 - any failure of one trial is that trial's record
-        return {"format": "multiscope.trial", "failed": True, "error": f"{type(exc).__name__}: {exc}",
-                "tool": spec.tool, "seed": spec.seed, "aim": spec.aim, "config": config.to_dict()}
+        return failed_record(exc, tool=spec.tool, seed=spec.seed, aim=spec.aim, config=config.to_dict())
     if not keep_particles:
         for step in record["steps"]:
             for arm in ("tool", "probe"):
@@ -60,52 +84,109 @@ def _run_one(spec: TrialSpec, config: EstimatorConfig, keep_particles: bool) -> 
     return record
 
 
-def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path, config_for: Callable[[TrialSpec], EstimatorConfig],
-               *, progress: bool = True, keep_particles: bool = False, workers: int = 1) -> list[dict]:
-    """Run (or resume) trials, writing each record as it finishes; returns all records in the specs' order.
+def comparable(record):
+    """``record`` without its timing fields (:data:`TIMING_FIELDS`), at any depth: what must not depend
+    on where or how fast the trial ran."""
+    if isinstance(record, dict):
+        return {k: comparable(v) for k, v in record.items() if k not in TIMING_FIELDS}
+    if isinstance(record, list):
+        return [comparable(v) for v in record]
+    return record
 
-    ``workers`` > 1 runs them in that many local processes (each trial is seeded by its
-    spec, so the records are the same as in one process).
+
+def _load(path: Path, retry_failed: bool) -> dict | None:
+    """A finished record from disk, or None when there is none to trust (missing, damaged, or failed and retried)."""
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None  # a damaged record is rerun, not trusted
+    if not isinstance(record, dict) or (retry_failed and record.get("failed")):
+        return None
+    return record
+
+
+def run_jobs(paths: Sequence[Path], fn: Callable, jobs: Sequence[tuple], *, executor=None, progress: bool = True,
+             on_record: Callable[[int, dict], None] | None = None, retry_failed: bool = False,
+             describe: Callable[[dict], str] | None = None, failed_fields: Callable[[int], dict] | None = None,
+             desc: str = "trials") -> list[dict]:
+    """Run (or resume) jobs ``fn(*jobs[i])``, each writing its record to ``paths[i]`` as it finishes.
+
+    Records already at their path are kept (a failed one too, unless ``retry_failed``).
+    A job that raises, or whose worker dies, is recorded as failed (``failed_fields(i)``
+    names it). ``on_record(i, record)`` is called after each new record is on disk.
+    Returns every record, in the jobs' order.
     """
     from tqdm import tqdm
+
+    from multiscope.experiments.executors import LocalExecutor
+
+    executor = executor or LocalExecutor(1)
+    records: list[dict | None] = [_load(path, retry_failed) for path in paths]
+    todo = [i for i, record in enumerate(records) if record is None]
+    bar = tqdm(total=len(paths), initial=len(paths) - len(todo), desc=desc, unit="job", disable=not progress)
+    try:
+        with contextlib.closing(executor.run(fn, [jobs[i] for i in todo])) as finished:
+            for k, outcome in finished:
+                i = todo[k]
+                record = outcome if isinstance(outcome, dict) else failed_record(
+                    outcome if isinstance(outcome, BaseException) else f"job returned {type(outcome).__name__}",
+                    **(failed_fields(i) if failed_fields else {}))
+                try:
+                    files.write_json(paths[i], record)
+                except (TypeError, ValueError) as exc:  # e.g. a NaN: record why, keep going
+                    record = failed_record(f"record not writable as JSON: {exc}", **(failed_fields(i) if failed_fields else {}))
+                    files.write_json(paths[i], record)
+                records[i] = record
+                bar.update(1)
+                if record.get("failed"):
+                    bar.write(f"{paths[i].stem} failed: {record['error']}")
+                elif describe is not None:
+                    bar.set_postfix_str(describe(record))
+                if on_record is not None:
+                    on_record(i, record)
+    finally:
+        bar.close()
+    return records
+
+
+def _describe_trial(record: dict) -> str:
+    f = record["final"]
+    return f"tool {f['tool']['trans_err_cm']:.2f} cm, probe {f['probe']['trans_err_cm']:.2f} cm"
+
+
+def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path,
+               config_for: Callable[[TrialSpec], EstimatorConfig] | Sequence[EstimatorConfig],
+               *, progress: bool = True, keep_particles: bool = False, workers: int = 1, executor=None,
+               context: dict | None = None, on_record: Callable[[int, dict], None] | None = None,
+               retry_failed: bool = False) -> list[dict]:
+    """Run (or resume) trials, writing each record as it finishes; returns all records in the specs' order.
+
+    ``workers`` > 1 runs them in that many local processes, ``executor`` anywhere else
+    (:mod:`multiscope.experiments.executors`); each trial is seeded by its spec, so the
+    records are the same wherever they run (but for :data:`TIMING_FIELDS`).
+    ``config_for`` gives each spec its configuration (or is a list of them, one per spec).
+    ``context`` goes into every trial's key (a reproduction's protocol and name).
+    """
+    from multiscope.experiments.executors import LocalExecutor
 
     out = Path(out_dir) / "trials"
     out.mkdir(parents=True, exist_ok=True)
     specs = list(specs)
-    configs = [config_for(spec) for spec in specs]
-    paths = [out / f"{trial_key(spec, config)}.json" for spec, config in zip(specs, configs)]
-    records: list[dict | None] = [None] * len(specs)
-    todo = []
-    for i, path in enumerate(paths):
-        if path.is_file():
-            try:
-                records[i] = json.loads(path.read_text())
-                continue
-            except json.JSONDecodeError:
-                pass  # a damaged record is rerun, not trusted
-        todo.append(i)
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="trials", unit="trial", disable=not progress)
+    configs = [config_for(spec) for spec in specs] if callable(config_for) else list(config_for)
+    if len(configs) != len(specs):
+        raise ValueError(f"run_trials: {len(specs)} specs but {len(configs)} configurations")
+    context = {**(context or {}), "keep_particles": bool(keep_particles)}
+    paths = [out / f"{trial_key(spec, config, context)}.json" for spec, config in zip(specs, configs)]
+    jobs = [(spec, config, keep_particles) for spec, config in zip(specs, configs)]
 
-    def finish(i: int, record: dict) -> None:
-        files.write_json(paths[i], record)
-        records[i] = record
-        bar.update(1)
-        if record.get("failed"):
-            bar.write(f"trial seed {record['seed']} failed: {record['error']}")
-            return
-        f = record["final"]
-        bar.set_postfix_str(f"tool {f['tool']['trans_err_cm']:.2f} cm, probe {f['probe']['trans_err_cm']:.2f} cm")
+    def failed_fields(i: int) -> dict:
+        return {"tool": specs[i].tool, "seed": specs[i].seed, "aim": specs[i].aim, "config": configs[i].to_dict()}
 
-    if workers <= 1:
-        for i in todo:
-            finish(i, _run_one(specs[i], configs[i], keep_particles))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_run_one, specs[i], configs[i], keep_particles): i for i in todo}
-            for future in as_completed(futures):
-                finish(futures[future], future.result())
-    bar.close()
-    return records
+    return run_jobs(paths, _run_one, jobs, executor=executor or LocalExecutor(workers), progress=progress,
+                    on_record=on_record, retry_failed=retry_failed, describe=_describe_trial,
+                    failed_fields=failed_fields)
 
 
 def summarize_trials(records: list[dict]) -> dict:
