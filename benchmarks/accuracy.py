@@ -69,6 +69,9 @@ def main() -> None:
     print(f"truth inside the reported 90 % region: tool {100 * cover['tool']['fraction']:.0f}%, probe "
           f"{100 * cover['probe']['fraction']:.0f}% of {cover['tool']['steps']} steps "
           f"(median NEES {cover['tool']['median_nees']:.1f} / {cover['probe']['median_nees']:.1f}; 2.4 when calibrated)")
+    if summary["task_success"]:
+        print(f"bolt task (1.9 mm a side) with the final estimate: {100 * summary['task_success']['fraction']:.0f}% of "
+              f"{summary['task_success']['n']} trials")
     for failure in summary["failed"]:
         print(f"FAILED trial seed {failure['seed']}: {failure['error']}")
     print("\nmean error after each poke (tool cm / mean |deg| | probe cm / mean |deg|, contact rate):")

@@ -7,7 +7,8 @@ The package follows the data flow of the method:
 - :mod:`multiscope.episode`    observation and truth files
 - :mod:`multiscope.estimator`  CPFGrasp, SCOPE, MultiSCOPE (never imports the simulator)
 - :mod:`multiscope.sim`        the PyBullet world that produces episodes (optional extra)
-- :mod:`multiscope.experiments` trials, evaluation and reports
+- :mod:`multiscope.task`       the bolt task: the estimate put to use, checked against the truth
+- :mod:`multiscope.experiments` trials, evaluation, reproductions and reports
 - :mod:`multiscope.cli`        the ``multiscope`` command
 """
 

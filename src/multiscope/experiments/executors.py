@@ -73,15 +73,16 @@ class RayExecutor:
     Args:
         address: None (start Ray here and stop it after), ``"auto"`` (the running cluster this
             machine belongs to) or ``"ray://HOST:PORT"`` (Ray Client).
-        num_cpus: CPUs each job asks for (a trial uses about one).
-        init_options: further ``ray.init`` keywords (``runtime_env``, ``num_cpus`` of a local instance...).
+        task_cpus: CPUs each job asks for (a trial uses about one).
+        init_options: further ``ray.init`` keywords (``runtime_env``, ``num_cpus`` of a local instance...),
+            used when this executor starts or joins Ray.
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, num_cpus: float = 1.0, **init_options):
+    def __init__(self, address: str | None = None, task_cpus: float = 1.0, **init_options):
         self.address = address
-        self.num_cpus = num_cpus
+        self.task_cpus = task_cpus
         self.init_options = init_options
 
     def describe(self) -> str:
@@ -96,7 +97,7 @@ class RayExecutor:
             except (ConnectionError, ValueError, RuntimeError) as exc:
                 raise ConfigError(f"--address {self.address}: cannot connect to Ray ({' '.join(str(exc).split())})") \
                     from None
-        remote = ray.remote(num_cpus=self.num_cpus, max_retries=0)(fn)
+        remote = ray.remote(num_cpus=self.task_cpus, max_retries=0)(fn)
         pending = {remote.remote(*args): i for i, args in enumerate(jobs)}
         try:
             while pending:

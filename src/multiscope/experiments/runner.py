@@ -223,6 +223,8 @@ def summarize_trials(records: list[dict]) -> dict:
     # Error / Cramer-Rao bound: the final translation error over the bound on its RMS, per trial.
     out["error_over_bound"] = {arm: summarize([r["final"][arm]["trans_err_cm"] / r["bound"][arm]["trans_cm"]
                                                for r in records if r.get("bound")]) for arm in ("tool", "probe")}
+    tasks = [r["task_success"] for r in records if r.get("task_success") is not None]
+    out["task_success"] = {"fraction": float(np.mean(tasks)), "n": len(tasks)} if tasks else None
     out["aims"] = sorted({r.get("aim", "truth") for r in records})
     out["failed"] = [{"seed": r["seed"], "error": r["error"]} for r in failed]
     return out

@@ -19,6 +19,9 @@ the hand's fingers and palm against the head and the post). A pass within
 0.1 mm of a surface counts as touching it (``5 * tolerance`` there), far below the
 1.9 mm clearance.
 
+Like the paper's check, this is the end effector's Cartesian path; whether the arm
+reaches it (inverse kinematics, the arm's own collisions) is not part of the task.
+
 Success: nothing touched anything on the way, and at the end the true jaws
 surround the head: its centre lies between the jaws (``|x| < opening / 2`` in the
 true O) and at least ``min_engagement`` (default half) of its depth along the
