@@ -117,7 +117,7 @@ def cmd_trial(args) -> int:
     config = _config(args)
     spec = TrialSpec(tool=args.tool, probe=args.probe, seed=config.seed, offset=args.offset,
                      random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
-                     noise=args.noise, aim=args.aim)
+                     noise=args.noise, aim=args.aim, active=args.active, until=args.until)
     offsets = "random offsets" if args.random_offset else ("given offset" if args.offset is not None else "zero offsets")
     print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {spec.seed}, {offsets}, aim {args.aim}, "
           f"noise {100 * args.noise:g}%, losses {config.losses.letters()}", flush=True)
@@ -382,6 +382,11 @@ def register(subparsers) -> None:
     p.add_argument("--noise", type=noise_fraction, default=0.0,
                    help="wrench noise as a fraction of |F| and |T|, in [0, 1) (e.g. 0.05)")
     add_aim_option(p)
+    p.add_argument("--active", action="store_true",
+                   help="choose each next poke by expected information gain under the belief (with --actions N, "
+                        "default 5)")
+    p.add_argument("--until", type=_tolerance, metavar="TOL",
+                   help="stop poking once both 90%% regions lie within TOL, e.g. 0.3cm,2deg")
     p.add_argument("--json", help="write the trial record here")
     p.add_argument("--picture", help="write the error picture (PNG) here")
     add_mesh_options(p)

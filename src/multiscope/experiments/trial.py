@@ -64,6 +64,8 @@ class TrialSpec:
     use_actions: list[int] | None = None  # subset of the episode's actions given to the estimator
     noise: float = 0.0
     aim: str = DEFAULT_AIM
+    active: bool = False  # choose each next poke by expected information gain (planning.active)
+    until: object = None  # a credible.Tolerance: stop poking once both 90 % regions are inside it
 
 
 def has_named_actions(model: ObjectModel) -> bool:
@@ -197,16 +199,33 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
             on_action(a, step)
 
     loop = None
+    if (spec.active or spec.until is not None) and spec.aim != "estimate":
+        raise ConfigError("--active and --until choose pokes from the estimate: they need --aim estimate")
+    if spec.active and actions == "named":
+        actions = DEFAULT_CHOSEN_ACTIONS
+    chooser = stop = None
     if spec.aim == "estimate":
         aim_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7]))
         loop = ClosedLoop(models, config, spec.use_actions, aim_rng, remember)
         aim = loop.belief
+        if spec.active:
+            from multiscope.planning.active import InformationChooser
+
+            def chooser(scene, rng):
+                return InformationChooser(scene, loop.estimator.objects, config, rng, noise=spec.noise)
+        if spec.until is not None:
+            from multiscope.estimator.credible import more_pokes_needed
+
+            def stop() -> bool:
+                return loop.last is not None and loop.last.covariance is not None and not more_pokes_needed(
+                    loop.last.covariance, spec.until)
     else:
         aim = spec.aim
     episode, truth = simulate_episode(
         models["tool"], models["probe"],
         tool_offset=spec.offset, probe_offset=spec.probe_offset, random_offset=spec.random_offset,
         actions=actions, aim=aim, noise=spec.noise, seed=spec.seed, max_pokes=max_pokes, on_poke=on_poke,
+        chooser=chooser, stop=stop,
     )
     if loop is not None:
         loop.sync(episode)
@@ -243,6 +262,9 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "seed": spec.seed,
         "noise": spec.noise,
         "aim": spec.aim,
+        "active": bool(spec.active),
+        "until": None if spec.until is None else {"translation_m": spec.until.translation,
+                                                  "rotation_rad": spec.until.rotation},
         "offsets": "random" if spec.random_offset else ("given" if spec.offset is not None else "zero"),
         "losses": config.losses.letters(),
         "actions": [s["name"] for s in steps],

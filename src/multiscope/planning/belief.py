@@ -39,13 +39,14 @@ class PoseBelief:
 
     mean: np.ndarray
     samples: np.ndarray
+    covariance: np.ndarray | None = None  # (3, 3) when the belief states one (for choosing pokes by information)
 
     @classmethod
     def nominal(cls, prior: PoseBox, rng: np.random.Generator, n: int = N_SAMPLES) -> "PoseBelief":
         """The nominal grasp, with samples over the whole prior box (its corners and uniform draws)."""
         corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3, indexing="ij")).reshape(3, -1).T * prior.half_widths
         draws = prior.sample(rng, max(0, n - len(corners)))
-        return cls(np.zeros(3), np.concatenate([corners, draws]))
+        return cls(np.zeros(3), np.concatenate([corners, draws]), np.diag(prior.half_widths**2 / 3.0))
 
     @classmethod
     def exact(cls, pose: np.ndarray) -> "PoseBelief":
@@ -69,4 +70,4 @@ class PoseBelief:
         L = np.linalg.cholesky(cov)
         draws = mean + 2.0 * rng.standard_normal((n - 1, 3)) @ L.T
         box = prior.half_widths
-        return cls(mean.copy(), np.concatenate([mean[None], np.clip(draws, -box, box)]))
+        return cls(mean.copy(), np.concatenate([mean[None], np.clip(draws, -box, box)]), cov)

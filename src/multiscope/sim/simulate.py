@@ -141,6 +141,8 @@ def simulate_episode(
     on_poke: Callable[[int, ExecutedPoke, dict[str, np.ndarray]], None] | None = None,
     max_pokes: int | None = None,
     keep_world: bool = False,
+    chooser: Callable | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> tuple[Episode, Truth]:
     """Simulate one episode of pokes.
 
@@ -165,6 +167,11 @@ def simulate_episode(
             and scoring (a trial's records), never for planning.
         max_pokes: stop after this many pokes (the first ones of ``actions``).
         keep_world: also return the open :class:`SimWorld` (the caller closes it).
+        chooser: with an int ``actions``, ``(scene, rng) -> chooser`` making what picks each next poke
+            from the belief (its ``candidates(beliefs, done)``); default the robust-and-new
+            :class:`~multiscope.planning.choose.TargetChooser`.
+        stop: called before each poke after the first, once the belief is updated: True ends the
+            episode there (a belief inside its tolerance).
     Returns:
         ``(episode, truth)``, or ``(episode, truth, world)`` with ``keep_world``.
     Raises:
@@ -197,7 +204,7 @@ def simulate_episode(
         world.hold("tool", tool, poses["tool"])
         world.hold("probe", probe, poses["probe"])
         scene = PlanningScene(robot, tool, probe, world.q["tool"].copy(), dict(world.widths))
-        targets, chooser = _targets(tool, probe, actions, scene, choice_rng)
+        targets, chooser = _targets(tool, probe, actions, scene, choice_rng, chooser)
 
         def belief(episode_so_far: Episode | None) -> dict[str, PoseBelief]:
             if aim == "truth":
@@ -214,6 +221,8 @@ def simulate_episode(
         episode = None
         for k in range(n_pokes):
             beliefs = belief(episode)
+            if stop is not None and episode is not None and stop():
+                break
             if chooser is None:
                 try:
                     plan = plan_poke(scene, targets[k], beliefs)
@@ -273,7 +282,7 @@ def _plan_first_good(scene, candidates: list[PokeTarget], beliefs):
     return best
 
 
-def _targets(tool, probe, actions, scene, rng) -> tuple[list[PokeTarget], TargetChooser | None]:
+def _targets(tool, probe, actions, scene, rng, make_chooser=None) -> tuple[list[PokeTarget], TargetChooser | None]:
     if isinstance(actions, str):
         if actions != "named":
             raise ConfigError(f"actions: expected 'named', a number or a list, got {actions!r}")
@@ -281,7 +290,7 @@ def _targets(tool, probe, actions, scene, rng) -> tuple[list[PokeTarget], Target
     if isinstance(actions, (int, np.integer)) and not isinstance(actions, bool):
         if int(actions) < 1:
             raise ConfigError(f"actions: expected at least 1 action, got {int(actions)}")
-        return [], TargetChooser(scene, rng)
+        return [], (make_chooser or TargetChooser)(scene, rng)
     return _as_targets(actions), None
 
 
