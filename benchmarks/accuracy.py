@@ -33,7 +33,9 @@ def main() -> None:
     p.add_argument("--aim", choices=("estimate", "nominal", "truth"), default="estimate",
                    help="how pokes are aimed (default estimate, what a robot does; truth is the oracle)")
     p.add_argument("--actions", default="named", help="'named' or a number of pokes chosen for the mesh")
-    p.add_argument("--active", action="store_true", help="choose each poke by expected information gain (--actions N)")
+    p.add_argument("--choice", choices=("robust", "information", "random"), default="robust",
+                   help="with --actions N: pick each poke robust-and-new (default), by expected information gain "
+                        "(--active), or at random among those the belief predicts to touch")
     p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     p.add_argument("--config", type=Path, help="estimator configuration overriding the defaults (YAML or JSON)")
     p.add_argument("--out", type=Path, default=Path("out/accuracy"))
@@ -41,7 +43,7 @@ def main() -> None:
 
     actions = args.actions if args.actions == "named" else int(args.actions)
     specs = [TrialSpec(tool=args.tool, seed=s, random_offset=not args.zero_offset, noise=args.noise, aim=args.aim,
-                       actions=actions, active=args.active)
+                       actions=actions, choice=args.choice)
              for s in range(args.first_seed, args.first_seed + args.trials)]
     losses = Losses.from_letters(args.losses)
     base = load_config(args.config) if args.config else EstimatorConfig()

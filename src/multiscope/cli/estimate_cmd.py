@@ -117,7 +117,8 @@ def cmd_trial(args) -> int:
     config = _config(args)
     spec = TrialSpec(tool=args.tool, probe=args.probe, seed=config.seed, offset=args.offset,
                      random_offset=args.random_offset, actions=args.actions, use_actions=args.use_actions,
-                     noise=args.noise, aim=args.aim, active=args.active, until=args.until)
+                     noise=args.noise, aim=args.aim, choice="information" if args.active else "robust",
+                     until=args.until)
     offsets = "random offsets" if args.random_offset else ("given offset" if args.offset is not None else "zero offsets")
     print(f"MultiSCOPE trial: tool {args.tool}, probe {args.probe}, seed {spec.seed}, {offsets}, aim {args.aim}, "
           f"noise {100 * args.noise:g}%, losses {config.losses.letters()}", flush=True)

@@ -45,6 +45,8 @@ from multiscope.prior import DEFAULT_PRIOR
 from multiscope.task import task_for_trial
 
 DEFAULT_CHOSEN_ACTIONS = 5  # pokes for a tool without a named set
+#: How chosen pokes are picked (planning.choose, planning.active).
+CHOICES = ("robust", "information", "random")
 
 TRIAL_FORMAT = "multiscope.trial"
 TRIAL_VERSION = 3  # 3: task_success filled (the bolt task) and the task's outcome under "task"
@@ -64,7 +66,7 @@ class TrialSpec:
     use_actions: list[int] | None = None  # subset of the episode's actions given to the estimator
     noise: float = 0.0
     aim: str = DEFAULT_AIM
-    active: bool = False  # choose each next poke by expected information gain (planning.active)
+    choice: str = "robust"  # how chosen pokes are picked: robust (and new), information (--active), random
     until: object = None  # a credible.Tolerance: stop poking once both 90 % regions are inside it
 
 
@@ -199,20 +201,25 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
             on_action(a, step)
 
     loop = None
-    if (spec.active or spec.until is not None) and spec.aim != "estimate":
+    if spec.choice not in CHOICES:
+        raise ConfigError(f"choice: expected one of {', '.join(CHOICES)}, got {spec.choice!r}")
+    active = spec.choice != "robust"
+    if (active or spec.until is not None) and spec.aim != "estimate":
         raise ConfigError("--active and --until choose pokes from the estimate: they need --aim estimate")
-    if spec.active and actions == "named":
+    if active and actions == "named":
         actions = DEFAULT_CHOSEN_ACTIONS
     chooser = stop = None
     if spec.aim == "estimate":
         aim_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 7]))
         loop = ClosedLoop(models, config, spec.use_actions, aim_rng, remember)
         aim = loop.belief
-        if spec.active:
+        if spec.choice == "information":
             from multiscope.planning.active import InformationChooser
 
             def chooser(scene, rng):
                 return InformationChooser(scene, loop.estimator.objects, config, rng, noise=spec.noise)
+        elif spec.choice == "random":
+            from multiscope.planning.choose import RandomChooser as chooser
         if spec.until is not None:
             from multiscope.estimator.credible import more_pokes_needed
 
@@ -262,7 +269,7 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "seed": spec.seed,
         "noise": spec.noise,
         "aim": spec.aim,
-        "active": bool(spec.active),
+        "choice": spec.choice if not isinstance(actions, str) else "named",
         "until": None if spec.until is None else {"translation_m": spec.until.translation,
                                                   "rotation_rad": spec.until.rotation},
         "offsets": "random" if spec.random_offset else ("given" if spec.offset is not None else "zero"),

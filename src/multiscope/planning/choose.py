@@ -163,3 +163,15 @@ class TargetChooser:
         # Ties (a long face gives many equal candidates) are broken at random, seeded.
         order = np.lexsort((self.rng.random(len(pool)), -score))
         return [pool[i] for i in order[:limit]]
+
+
+class RandomChooser(TargetChooser):
+    """A baseline: any candidate the belief predicts to touch (robustness above ``min_robustness``), at random."""
+
+    def candidates(self, beliefs: dict[str, PoseBelief], done: list, limit: int = 6) -> list[PokeTarget]:
+        pool = list(self.tip_targets) + [PokeTarget(t.name, t.point_O, t.push_O, self.flank_height, t.tilt)
+                                         for t in self.flank_targets]
+        robust = self.robustness(pool, beliefs)
+        ok = np.flatnonzero(robust >= self.min_robustness) if (robust >= self.min_robustness).any() \
+            else np.argsort(-robust)[:limit]
+        return [pool[i] for i in self.rng.permutation(ok)[:limit]]
