@@ -31,9 +31,13 @@ def cmd_simulate(args) -> int:
 
     if args.offset is not None and args.random_offset:
         raise ConfigError("--offset and --random-offset: give one or the other")
+    from multiscope.cli import recordings_cmd
+
     out = files.check_output_dir(args.out, "--out")
     for name in ("episode.json", "truth.json"):
         files.check_output_file(out / name, "--out")
+    recordings_cmd.check_recording_outputs(args, out)
+    nominal, true_robot = recordings_cmd.recording_robots(args)
     if args.picture:
         files.check_picture_path(args.picture, "--picture")
     if isinstance(args.actions, int) and args.picture_action > args.actions:
@@ -47,16 +51,18 @@ def cmd_simulate(args) -> int:
         from multiscope.experiments.trial import ClosedLoop
 
         loop = ClosedLoop({"tool": tool, "probe": probe}, EstimatorConfig(seed=args.seed), None,
-                          np.random.default_rng(np.random.SeedSequence([args.seed, 7])), lambda *_: None)
+                          np.random.default_rng(np.random.SeedSequence([args.seed, 7])), lambda *_: None,
+                          robot=nominal)
         aim = loop.belief
     episode, truth = simulate_episode(
         tool, probe,
         tool_offset=args.offset, probe_offset=args.probe_offset, random_offset=args.random_offset,
-        actions=args.actions, aim=aim, noise=args.noise, seed=args.seed,
+        actions=args.actions, aim=aim, noise=args.noise, seed=args.seed, robot=true_robot, belief_robot=nominal,
     )
     if args.picture and args.picture_action > episode.n_actions:
         raise ConfigError(f"--picture-action {args.picture_action}: the episode has {episode.n_actions} actions "
                           f"(choose from 1..{episode.n_actions}); nothing was written")
+    recorded = recordings_cmd.write_recording(args, out, episode, truth, nominal) if args.bag else []
     save_episode(episode, out / "episode.json")
     save_truth(truth, out / "truth.json")
 
@@ -77,6 +83,8 @@ def cmd_simulate(args) -> int:
     touched = sum(a.get("contact", "tool") == "tool" for a in truth.actions)
     print(f"  {touched} of {episode.n_actions} pokes touched the tool")
     print(f"wrote {out / 'episode.json'} and {out / 'truth.json'}")
+    for path in recorded:
+        print(f"wrote {path}")
     if args.picture:
         from multiscope.sim.render import render_scene
 
@@ -152,6 +160,9 @@ def register(subparsers) -> None:
     p.add_argument("--picture", help="also render the scene at a contact to this PNG")
     p.add_argument("--picture-action", type=positive_int, default=1, help="which action the picture shows (1-based)")
     add_mesh_options(p)
+    from multiscope.cli.recordings_cmd import add_recording_options
+
+    add_recording_options(p)
     p.set_defaults(func=cmd_simulate)
 
     p = subparsers.add_parser(

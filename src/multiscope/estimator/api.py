@@ -23,6 +23,7 @@ from multiscope.estimator.observations import observations_from_episode
 from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR, PoseBox
 from multiscope.robot.hand import GraspRule
+from multiscope.robot.mount import Mount, MountRule
 
 RESULT_FORMAT = "multiscope.estimate"
 RESULT_VERSION = 1
@@ -57,10 +58,22 @@ def fit_report(estimates: list[ActionEstimate]) -> dict:
     return report
 
 
-def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox) -> ObjectSetup:
-    """The estimator's view of one held object, with the finger geometry at ``gripper_width`` (m)."""
+def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox,
+                 mount: Mount | None = None) -> ObjectSetup:
+    """The estimator's view of one held object, with the finger geometry at ``gripper_width`` (m).
+
+    An object on a rigid ``mount`` (an arm with ``"fixed": true``) has no fingers: its
+    grasp rule is the mount's (:class:`multiscope.robot.mount.MountRule`).
+    """
     geometry = ObjectGeometry.from_model(model, config.clp_motion_radius)
-    return ObjectSetup(geometry=geometry, prior=prior, grasp=GraspRule(model.sdf, gripper_width))
+    rule = GraspRule(model.sdf, gripper_width) if mount is None else MountRule(model.sdf, mount)
+    return ObjectSetup(geometry=geometry, prior=prior, grasp=rule)
+
+
+def episode_prior(episode: Episode) -> dict[str, PoseBox]:
+    """arm -> the prior box the episode's robot description states for it, else the default."""
+    robot = episode.robot_config()
+    return {arm: robot.arm(arm).prior or DEFAULT_PRIOR[arm] for arm in ARMS}
 
 
 def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: EstimatorConfig | None = None,
@@ -73,7 +86,8 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
         episode: observations only (never truth).
         models: arm -> ObjectModel of the object it holds.
         actions: 0-based indices of the episode's actions to use, in order (default: all).
-        prior: arm -> PoseBox (default :data:`multiscope.prior.DEFAULT_PRIOR`).
+        prior: arm -> PoseBox (default: what the episode's robot description states, else
+            :data:`multiscope.prior.DEFAULT_PRIOR`).
         on_action: called with ``(index, estimate)`` as each action finishes.
         source: names the episode in error messages (its file, usually).
 
@@ -88,9 +102,11 @@ def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: E
             (:func:`multiscope.estimator.inputs.check_estimation_inputs`).
     """
     config = (config or EstimatorConfig()).validate()
-    prior = prior or DEFAULT_PRIOR
+    prior = prior or episode_prior(episode)
     check_estimation_inputs(episode, models, source, prior)
-    setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm])
+    robot = episode.robot_config()
+    setups = {arm: object_setup(models[arm], float(np.median(episode.gripper_widths[arm])), config, prior[arm],
+                                robot.arm(arm).mount)
               for arm in ARMS}
     skipped: list[tuple[int, str]] = []
     observations = observations_from_episode(episode, config, actions=actions, source=source, skipped=skipped)

@@ -69,9 +69,13 @@ class ClosedLoop:
     """The estimator stepped poke by poke inside a simulation, and the belief it aims the next poke with."""
 
     def __init__(self, models: dict[str, ObjectModel], config: EstimatorConfig, use_actions: list[int] | None,
-                 rng: np.random.Generator, on_estimate: Callable[[int, ActionEstimate | None, str | None], None]):
+                 rng: np.random.Generator, on_estimate: Callable[[int, ActionEstimate | None, str | None], None],
+                 robot=None):
         self.config, self.use_actions, self.rng, self.on_estimate = config, use_actions, rng, on_estimate
-        setups = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm]) for arm in ARMS}
+        # An arm of ``robot`` (a RobotConfig) on a rigid mount gets the mount's rule instead of the grasp rule.
+        mounts = {arm: robot.arm(arm).mount if robot is not None else None for arm in ARMS}
+        setups = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm], mounts[arm])
+                  for arm in ARMS}
         self.estimator = MultiScope(setups, config)
         self.state = self.estimator.init_state()
         self.last: ActionEstimate | None = None

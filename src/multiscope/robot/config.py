@@ -20,7 +20,9 @@ File format (JSON, ``"format": "multiscope.robot", "version": 1``)::
       "finger_joint_names": [2 names],   # optional; each finger opens by width/2
       "max_gripper_width": 0.08,          # m
       "home": [7 joint positions, rad],
-      "ik_seeds": [[7 rad], ...]          # optional: IK starting points (after home)
+      "ik_seeds": [[7 rad], ...],         # optional: IK starting points (after home)
+      "fixed": true, "mount": {...},      # optional: a rigid mount, no gripper (multiscope.robot.mount)
+      "prior": {"x": m, "z": m, "theta_deg": deg}   # optional: the prior box of this arm's object
     }
 
 Frames: W is the world (table) frame; ``W_T_base`` places an arm's URDF base link;
@@ -48,7 +50,9 @@ import numpy as np
 
 from multiscope import files
 from multiscope.errors import ConfigError
+from multiscope.prior import PoseBox
 from multiscope.robot.kinematics import SerialChain, xyz_rpy_to_matrix
+from multiscope.robot.mount import Mount, mount_from_dict, prior_from_dict
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_CONFIG_PATH = DATA_DIR / "bimanual_panda.json"
@@ -107,6 +111,8 @@ class ArmConfig:
         max_gripper_width: metres.
         home: ``(7,)`` rad, the arm's resting (for the tool arm: presentation) configuration.
         ik_seeds: ``(K, 7)`` rad, further IK starting points (home is always tried first).
+        mount: a rigid mount in place of the gripper (``"fixed": true``), else None.
+        prior: the prior box the description states for this arm's object, else None (the default).
         raw: the arm's entry as read, for writing back into episodes.
     """
 
@@ -122,6 +128,13 @@ class ArmConfig:
     home: np.ndarray
     ik_seeds: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     raw: dict = field(default_factory=dict)
+    mount: Mount | None = None
+    prior: PoseBox | None = None
+
+    @property
+    def fixed(self) -> bool:
+        """Whether the arm holds its object on a rigid mount (no gripper)."""
+        return self.mount is not None
 
     @cached_property
     def chain(self) -> SerialChain:
@@ -266,6 +279,8 @@ def _arm_from_dict(name: str, d, source: str, base_dir: Path | None) -> ArmConfi
         home=_vec(d["home"], len(joint_names), source, f"{prefix}.home"),
         ik_seeds=_seeds(d.get("ik_seeds", []), len(joint_names), source, f"{prefix}.ik_seeds"),
         raw=d,
+        mount=mount_from_dict(d.get("fixed"), d.get("mount"), source, prefix),
+        prior=prior_from_dict(d.get("prior"), source, prefix),
     )
     chain = arm.chain  # parses the URDF: errors name the URDF file
     if chain.joint_names != arm.joint_names:

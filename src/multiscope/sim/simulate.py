@@ -48,7 +48,7 @@ from multiscope.prior import DEFAULT_PRIOR
 from multiscope.robot.config import ARMS, RobotConfig, load_robot_config
 from multiscope.sim.poke import NORMAL_FORCE, SIM_MU, ExecutedPoke, execute_poke
 from multiscope.sim.wrench import TORQUE_FLOOR_LENGTH, add_wrench_noise, recorded_wrench, stated_covariance
-from multiscope.sim.world import SimWorld, grasp_problem
+from multiscope.sim.world import SimWorld, hold_problem
 from multiscope.transforms import invert
 
 MAX_OFFSET_DRAWS = 1000
@@ -58,11 +58,12 @@ GENERATOR = "multiscope.sim 2"
 BeliefSource = Callable[[Episode | None], dict[str, PoseBelief]]
 
 
-def draw_offset(model: ObjectModel, arm: str, rng: np.random.Generator) -> np.ndarray:
+def draw_offset(model: ObjectModel, arm: str, rng: np.random.Generator, mount=None) -> np.ndarray:
     """A true in-hand pose drawn uniformly from the whole prior box of ``arm``, kept only if it is a valid grasp.
 
     Rejection sampling over :data:`multiscope.prior.DEFAULT_PRIOR` (never a smaller
-    box), with the one grasp rule the estimator uses (:func:`grasp_problem`).
+    box), with the one grasp rule the estimator uses (:func:`grasp_problem`), or the
+    rule of the arm's rigid ``mount``.
 
     Raises:
         ConfigError: no valid draw in ``MAX_OFFSET_DRAWS`` tries (the object cannot be held
@@ -72,7 +73,7 @@ def draw_offset(model: ObjectModel, arm: str, rng: np.random.Generator) -> np.nd
     problem = None
     for _ in range(MAX_OFFSET_DRAWS):
         pose = box.sample(rng)
-        problem = grasp_problem(model, pose)
+        problem = hold_problem(model, pose, mount)
         if problem is None:
             return pose
     raise ConfigError(
@@ -141,6 +142,7 @@ def simulate_episode(
     on_poke: Callable[[int, ExecutedPoke, dict[str, np.ndarray]], None] | None = None,
     max_pokes: int | None = None,
     keep_world: bool = False,
+    belief_robot: RobotConfig | None = None,
 ) -> tuple[Episode, Truth]:
     """Simulate one episode of pokes.
 
@@ -165,6 +167,9 @@ def simulate_episode(
             and scoring (a trial's records), never for planning.
         max_pokes: stop after this many pokes (the first ones of ``actions``).
         keep_world: also return the open :class:`SimWorld` (the caller closes it).
+        belief_robot: the set-up as the robot believes it (e.g. a base pose off by a calibration
+            error): pokes are planned with it and the episode records it, while the world (and the
+            truth) follows ``robot``. None: ``robot`` itself.
     Returns:
         ``(episode, truth)``, or ``(episode, truth, world)`` with ``keep_world``.
     Raises:
@@ -178,6 +183,7 @@ def simulate_episode(
                           + (" (the estimate aim runs the estimator: use multiscope.experiments.trial)"
                              if aim == "estimate" else ""))
     robot = robot if robot is not None else load_robot_config()
+    believed = belief_robot if belief_robot is not None else robot
     offset_rng, choice_rng, noise_rng, plan_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
 
     poses = {}
@@ -188,7 +194,7 @@ def simulate_episode(
                 raise ConfigError(f"{arm}_offset: expected 3 finite numbers [x, z, theta], got {given!r}")
             poses[arm] = pose
         elif random_offset:
-            poses[arm] = draw_offset(model, arm, offset_rng)
+            poses[arm] = draw_offset(model, arm, offset_rng, robot.arm(arm).mount)
         else:
             poses[arm] = np.zeros(3)
 
@@ -196,7 +202,7 @@ def simulate_episode(
     try:
         world.hold("tool", tool, poses["tool"])
         world.hold("probe", probe, poses["probe"])
-        scene = PlanningScene(robot, tool, probe, world.q["tool"].copy(), dict(world.widths))
+        scene = PlanningScene(believed, tool, probe, world.q["tool"].copy(), dict(world.widths))
         targets, chooser = _targets(tool, probe, actions, scene, choice_rng)
 
         def belief(episode_so_far: Episode | None) -> dict[str, PoseBelief]:
@@ -227,7 +233,7 @@ def simulate_episode(
                     continue
             executed = execute_poke(world, plan, normal_force=normal_force, mu=mu)
             pokes.append(_measure(world, executed, noise, noise_rng, torque_noise_floor))
-            episode = _episode(robot, tool, probe, pokes, noise)
+            episode = _episode(believed, tool, probe, pokes, noise)
             if on_poke is not None:
                 on_poke(len(pokes) - 1, executed, poses)
         if not pokes:
@@ -306,7 +312,9 @@ def _episode(robot, tool, probe, pokes: list[_Poke], noise: float) -> Episode:
         objects={"tool": _object_ref(tool), "probe": _object_ref(probe)},
         joint_positions={"tool": np.array([pk.q_tool for pk in pokes]),
                          "probe": np.array([pk.executed.q_probe for pk in pokes])},
-        gripper_widths={arm: np.array([pk.widths[arm] for pk in pokes]) for arm in ARMS},
+        # An arm on a rigid mount has no gripper: it reports an opening of 0.
+        gripper_widths={arm: np.array([0.0 if robot.arm(arm).fixed else pk.widths[arm] for pk in pokes])
+                        for arm in ARMS},
         wrenches={arm: np.array([pk.wrench[arm] for pk in pokes]) for arm in ARMS},
         sensor_covariance={arm: np.array([pk.covariance[arm] for pk in pokes]) for arm in ARMS} if noise > 0 else {},
         commanded=[pk.executed.plan.to_dict() for pk in pokes],

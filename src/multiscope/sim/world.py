@@ -67,6 +67,15 @@ def grasp_problem(model: ObjectModel, pose: np.ndarray) -> str | None:
     return grasp_rule(model).problem(pose)
 
 
+def hold_problem(model: ObjectModel, pose: np.ndarray, mount=None) -> str | None:
+    """Why ``pose`` cannot be held (None if it can): the grasp rule, or on a rigid ``mount`` the mount's rule."""
+    if mount is None:
+        return grasp_problem(model, pose)
+    from multiscope.robot.mount import MountRule
+
+    return MountRule(model.sdf, mount).problem(pose)
+
+
 @dataclass
 class HeldObject:
     """An object body and where it sits in its hand."""
@@ -187,20 +196,22 @@ class SimWorld:
     def hold(self, arm_name: str, model: ObjectModel, pose: np.ndarray, *, color=None) -> HeldObject:
         """Put ``model`` in an arm's hand at in-hand pose ``pose`` ``[x, z, theta]`` (in E).
 
-        Closes the fingers to ``model.grasp_width``.
+        Closes the fingers to ``model.grasp_width``. An arm on a rigid mount (``fixed``) holds
+        the object at ``pose`` with its fingers wide open, out of the way: the hand stands in
+        for the mount's body, and the mount's rule replaces the grasp rule.
 
         Raises:
             ConfigError: the pose would not keep the object between the finger pads
             (see :func:`grasp_problem`), or the grasp width exceeds the gripper's.
         """
         pose = np.asarray(pose, dtype=float)
-        problem = grasp_problem(model, pose)
+        arm = self.robot.arm(arm_name)
+        problem = hold_problem(model, pose, arm.mount)
         if problem:
             raise ConfigError(
                 f"{arm_name} offset {np.round(pose, 4).tolist()} for {model.name!r}: {problem}"
             )
-        arm = self.robot.arm(arm_name)
-        if not 0 < model.grasp_width <= arm.max_gripper_width:
+        if arm.mount is None and not 0 < model.grasp_width <= arm.max_gripper_width:
             raise ConfigError(
                 f"{model.name!r}: grasp_width {model.grasp_width} m is outside the {arm_name} gripper's "
                 f"0..{arm.max_gripper_width} m"
@@ -219,7 +230,7 @@ class SimWorld:
         )  # convex hull: only for filtering, the world is never stepped
         body = p.createMultiBody(0.0, collision, visual, physicsClientId=self.client)
         self.held[arm_name] = HeldObject(model=model, body=body, E_T_O=pose2d_to_matrix(pose))
-        self.set_gripper(arm_name, model.grasp_width)
+        self.set_gripper(arm_name, model.grasp_width if arm.mount is None else arm.max_gripper_width)
         # No collisions with its own hand, nor between the two objects.
         hand_body = self.bodies[arm_name]
         for link in range(-1, p.getNumJoints(hand_body, physicsClientId=self.client)):

@@ -1,0 +1,332 @@
+"""Recordings on the command line: ``import-bag``, ``ft-calibrate``, ``calibrate``, ``simulate-calibration``,
+and the options ``multiscope simulate`` takes to write a recording too (``--bag``, ``--base-error``, ...).
+
+Examples::
+
+    multiscope simulate --tool wrench --seed 1 --aim nominal --bag ros1 --out runs/rec
+    multiscope import-bag runs/rec/recording.bag --robot runs/rec/robot.yaml --out runs/rec/imported
+    multiscope ft-calibrate runs/rec/recording.bag
+    multiscope simulate-calibration --base-error 0.012,0,0,0,0,1deg --out runs/cal
+    multiscope calibrate runs/cal/recording.bag --robot runs/cal/robot.yaml --write
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+import numpy as np
+
+from multiscope import files
+from multiscope.cli.args import positive_float, positive_int, seed
+from multiscope.errors import ConfigError, OutputError
+
+ARMS = ("tool", "probe")
+BAG_FORMATS = ("ros1", "ros2", "ros2-mcap")
+_LENGTH = {"": 1.0, "m": 1.0, "cm": 0.01, "mm": 0.001}
+_ANGLE = {"": 1.0, "rad": 1.0, "deg": np.pi / 180.0}
+
+
+def base_error(text: str) -> np.ndarray:
+    """``"dx,dy,dz,roll,pitch,yaw"`` -> ``(6,)`` m and rad; lengths may end in m/cm/mm, angles in rad/deg."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 6:
+        raise argparse.ArgumentTypeError(f"expected 6 values dx,dy,dz,roll,pitch,yaw (e.g. 0.012,0,0,0,0,1deg), got {text!r}")
+    out = []
+    for i, part in enumerate(parts):
+        m = re.fullmatch(r"([-+0-9.eE]+)\s*([a-z]*)", part)
+        units = _LENGTH if i < 3 else _ANGLE
+        if not m or m.group(2) not in units:
+            raise argparse.ArgumentTypeError(
+                f"{part!r}: expected a number{' in m, cm or mm' if i < 3 else ' in rad or deg'} (in {text!r})")
+        try:
+            value = float(m.group(1)) * units[m.group(2)]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{part!r}: not a number (in {text!r})") from None
+        if not np.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{part!r}: not finite (in {text!r})")
+        out.append(value)
+    error = np.array(out)
+    if np.linalg.norm(error[:3]) > 0.2 or np.abs(error[3:]).max() > np.deg2rad(30):
+        raise argparse.ArgumentTypeError(f"{text!r}: a calibration error is at most 20 cm and 30 deg")
+    return error
+
+
+def _pair(text: str, what: str) -> tuple[float, float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if len(values) != 2 or not all(np.isfinite(v) and v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected {what} (two numbers >= 0), got {text!r}")
+    return values[0], values[1]
+
+
+def force_torque(text: str) -> tuple[float, float]:
+    """``"F,T"``: a force (N) and a torque (N*m), both >= 0."""
+    return _pair(text, "F,T in N and N·m, e.g. 0.05,0.004")
+
+
+def time_span(text: str) -> tuple[float, float]:
+    """``"start,end"`` s from the bag's start."""
+    a, b = _pair(text, "start,end in seconds from the bag's start")
+    if not b > a:
+        raise argparse.ArgumentTypeError(f"expected start < end, got {text!r}")
+    return a, b
+
+
+def windows(text: str) -> tuple[tuple[float, float], ...]:
+    """``"a-b,c-d"``: contact windows (s from the bag's start), in order."""
+    out = []
+    for part in text.split(","):
+        try:
+            a, b = (float(v) for v in part.split("-"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected windows like 1.2-1.8,3.0-3.5 (s), got {text!r}") from None
+        if not (np.isfinite(a) and np.isfinite(b) and 0 <= a < b) or (out and a < out[-1][1]):
+            raise argparse.ArgumentTypeError(f"{part!r}: windows must be 0 <= start < end, in order (in {text!r})")
+        out.append((a, b))
+    return tuple(out)
+
+
+def joint_noise(text: str) -> float:
+    """Joint-encoder noise sigma (rad), 0 to 0.01."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a standard deviation in rad (e.g. 1e-4), got {text!r}") from None
+    if not 0 <= value <= 0.01:
+        raise argparse.ArgumentTypeError(f"expected 0 to 0.01 rad, got {text}")
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# multiscope simulate --bag ...
+
+
+def add_recording_options(p: argparse.ArgumentParser) -> None:
+    """The options ``multiscope simulate`` takes to write a recording, perturb a base or fix the probe."""
+    g = p.add_argument_group("recording (see docs/real_robot.md)")
+    g.add_argument("--bag", choices=BAG_FORMATS,
+                   help="also write the recording a robot would have logged (1 kHz joints and F/T) as a ROS 1 bag "
+                        "(DIR/recording.bag) or a ROS 2 bag (DIR/recording/, sqlite3 or MCAP), and DIR/robot.yaml")
+    g.add_argument("--base-error", type=base_error,
+                   help="move the probe arm's true base by dx,dy,dz,roll,pitch,yaw (m, rad; or with mm, cm, deg), "
+                        "e.g. 0.012,0,0,0,0,1deg: the truth moves, the episode and robot.yaml keep the nominal base")
+    g.add_argument("--joint-noise", type=joint_noise, default=0.0,
+                   help="joint-encoder noise sigma (rad) in the recording (default 0)")
+    g.add_argument("--ft-noise", type=force_torque,
+                   help="white F/T noise sigma F,T (N, N·m) of both arms' wrench sources in the recording "
+                        "(default: 0.05,0.004 for the tool arm's Franka estimate, 0.03,0.002 for the probe's F/T sensor)")
+    g.add_argument("--fixed-probe", action="store_true",
+                   help="the probe arm holds the probe rigidly on an F/T mount, no gripper (the paper's Fig. 7)")
+
+
+def recording_robots(args):
+    """``(nominal set-up, true set-up)`` for ``simulate``: the fixed probe and the base error applied."""
+    from multiscope.robot.config import load_robot_config
+    from multiscope.sim.setups import with_base_error, with_fixed_probe
+
+    nominal = load_robot_config()
+    if args.fixed_probe:
+        nominal = with_fixed_probe(nominal)
+    true = with_base_error(nominal, "probe", args.base_error) if args.base_error is not None else nominal
+    return nominal, true
+
+
+def check_recording_outputs(args, out: Path) -> None:
+    """Before the work: the recording's paths are free (a bag is never overwritten), and ``--noise`` is 0."""
+    if not args.bag:
+        for flag, given in (("--joint-noise", args.joint_noise), ("--ft-noise", args.ft_noise)):
+            if given:
+                raise ConfigError(f"{flag} is the recording's: give --bag ros1|ros2|ros2-mcap too")
+        return
+    from multiscope.recordings.writer import bag_path
+
+    if args.noise:
+        raise ConfigError(f"--noise {args.noise:g} with --bag: the recording has its own F/T noise (--ft-noise); "
+                          "give --noise 0")
+    path = bag_path(out, args.bag)
+    if path.exists():
+        raise OutputError(f"--out {out}: {path} exists already; a bag is never overwritten (remove it, or choose "
+                          "another --out)")
+    files.check_output_file(out / "robot.yaml", "--out")
+
+
+def write_recording(args, out: Path, episode, truth, nominal) -> list[Path]:
+    """Write the bag and robot.yaml of a simulated episode; the recording's truth goes into ``truth.meta``."""
+    from multiscope.sim.recording import RecordingOptions, SensorModel, write_simulated_recording
+
+    options = RecordingOptions(joint_noise=args.joint_noise, seed=args.seed)
+    if args.ft_noise is not None:
+        options = RecordingOptions(
+            joint_noise=args.joint_noise, seed=args.seed,
+            tool_sensor=SensorModel(options.tool_sensor.bias, args.ft_noise),
+            probe_sensor=SensorModel(options.probe_sensor.bias, args.ft_noise))
+    bag, robot_file, drawn = write_simulated_recording(out, args.bag, episode, nominal, options)
+    truth.meta["recording"] = drawn
+    return [bag, robot_file]
+
+
+# ---------------------------------------------------------------------------------------------
+# Commands
+
+
+def _load_robot_file(path):
+    from multiscope.recordings.robot_file import load_robot_file
+
+    return load_robot_file(path)
+
+
+def cmd_import_bag(args) -> int:
+    from dataclasses import replace
+
+    from multiscope.episode import save_episode
+    from multiscope.recordings.importer import import_bag
+
+    out = files.check_output_dir(args.out, "--out")
+    files.check_output_file(out / "episode.json", "--out")
+    robot_file = _load_robot_file(args.robot)
+    if args.windows:
+        robot_file = replace(robot_file, contacts=replace(robot_file.contacts, windows=args.windows))
+    result = import_bag(args.bag, robot_file)
+    episode = result.episode
+    print(f"{args.bag}: {result.duration_s:.2f} s, {episode.n_actions} contacts "
+          f"({'given by time' if robot_file.contacts.windows else 'found from the wrench'})")
+    print("  #  window (s)        |F| tool N  |F| probe N  sigma_F tool  sigma_F probe  (of the average, N)")
+    for i, record in enumerate(result.actions):
+        a, b = record.window
+        forces = [np.linalg.norm(episode.wrenches[arm][i][:3]) for arm in ARMS]
+        sig = [np.sqrt(np.diag(episode.sensor_covariance[arm][i])[:3].mean()) for arm in ARMS]
+        print(f"  {i + 1:<2d} {a:7.3f}..{b:7.3f}   {forces[0]:9.3f}  {forces[1]:10.3f}  {sig[0]:12.4f}  {sig[1]:13.4f}")
+    for s in result.skipped:
+        print(f"multiscope import-bag: warning: {args.bag}: {s['window_s'][0]:.3f}..{s['window_s'][1]:.3f} s left "
+              f"out: {s['reason']}", file=__import__("sys").stderr)
+    path = out / "episode.json"
+    save_episode(episode, path)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_ft_calibrate(args) -> int:
+    from multiscope.recordings.ft import calibrate_sensors
+
+    if args.json:
+        files.check_output_file(args.json, "--json")
+    robot_file = _load_robot_file(args.robot) if args.robot else None
+    fits = calibrate_sensors(args.bag, robot_file)
+    axes = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+    for fit in fits:
+        print(f"{fit['topic']} ({fit['source']}, frame {fit['frame']}): {fit['n_static']} static samples of "
+              f"{fit['n']} ({fit['static_s']:.2f} s)")
+        print("        " + "".join(f"{a:>11s}" for a in axes) + "   (N, N·m)")
+        print("  bias  " + "".join(f"{v:11.4f}" for v in fit["bias"]))
+        print("  sigma " + "".join(f"{v:11.4f}" for v in fit["sigma"]))
+    if args.json:
+        files.write_json(args.json, {"format": "multiscope.ft_calibration", "version": 1, "bag": str(args.bag),
+                                     "sensors": fits})
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from multiscope.recordings.calibration import calibrate_recording
+    from multiscope.recordings.robot_file import pose_to_dict, set_base_pose
+
+    if args.write and args.out:
+        raise ConfigError("--write and --out: give one (--write edits the robot file in place)")
+    if args.out:
+        files.check_output_file(args.out, "--out")
+        files.check_distinct(args.out, {"the robot file": args.robot}, "--out")
+    robot_file = _load_robot_file(args.robot)
+    result = calibrate_recording(args.bag, robot_file, method=args.method, span=args.span)
+    moved, turned = result.shift
+    pose = pose_to_dict(result.W_T_base_after)
+    label = "RMS" if result.method == "kabsch" else "RMS to the nearest point"
+    print(f"{args.bag}: {result.n_points} joined samples, {result.method} fit of the {result.arm} arm's base")
+    print(f"  {label} before {result.rms_before * 1000:.2f} mm, after {result.rms_after * 1000:.3f} mm")
+    print(f"  the base moves by {moved * 1000:.2f} mm and turns by {np.rad2deg(turned):.3f} deg")
+    print(f"  arms.{result.arm}.base_pose_W: xyz {np.round(pose['xyz'], 6).tolist()} m, "
+          f"rpy {np.round(pose['rpy'], 6).tolist()} rad")
+    note = (f"calibrated by `multiscope calibrate` from {Path(args.bag).name}: RMS {result.rms_before * 1000:.2f} -> "
+            f"{result.rms_after * 1000:.3f} mm ({result.method})")
+    if args.write or args.out:
+        path = set_base_pose(args.robot, result.arm, result.W_T_base_after, note, out=args.out)
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_simulate_calibration(args) -> int:
+    from multiscope.recordings.writer import bag_path
+    from multiscope.sim.calibration_path import PathOptions, write_calibration_recording
+
+    out = files.check_output_dir(args.out, "--out")
+    path = bag_path(out, args.bag)
+    if path.exists():
+        raise OutputError(f"--out {out}: {path} exists already; a bag is never overwritten (remove it, or choose "
+                          "another --out)")
+    for name in ("robot.yaml", "calibration_truth.json"):
+        files.check_output_file(out / name, "--out")
+    options = PathOptions(n_waypoints=args.waypoints, rate_hz=args.rate, seed=args.seed)
+    error = args.base_error if args.base_error is not None else np.zeros(6)
+    written, truth = write_calibration_recording(out, args.bag, error, options, joint_noise=args.joint_noise,
+                                                 fixed_probe=args.fixed_probe)
+    print(f"simulated {truth['n_samples']} joined samples over {truth['duration_s']:.1f} s "
+          f"({args.waypoints} waypoints, seed {args.seed}); probe arm base off by "
+          f"{np.linalg.norm(error[:3]) * 1000:.1f} mm and {np.rad2deg(np.linalg.norm(error[3:])):.2f} deg")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "import-bag", help="turn a ROS 1/ROS 2 recording into an episode (one action per contact)",
+        description="Read a ROS 1 bag or a ROS 2 bag (sqlite3 or MCAP) with the robot file that says where each "
+                    "signal is (docs/real_robot.md); find the contacts, zero each arm's F/T from a static window "
+                    "before each, average the settled part, and write DIR/episode.json.")
+    p.add_argument("bag", type=Path, help="recording.bag, or a ROS 2 bag folder")
+    p.add_argument("--robot", type=Path, required=True, help="the robot file (robot.yaml)")
+    p.add_argument("--out", required=True, help="folder to write episode.json into")
+    p.add_argument("--windows", type=windows, help="give the contact windows by time instead, e.g. 1.2-1.8,3.0-3.5 (s)")
+    p.set_defaults(func=cmd_import_bag)
+
+    p = subparsers.add_parser(
+        "ft-calibrate", help="print each F/T source's bias and noise per axis",
+        description="Fit the bias and Gaussian noise of every wrench in a recording (FrankaState, WrenchStamped) "
+                    "over its static samples (no contact; with --robot, the arm still too), in the sensor's frame.")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--robot", type=Path, help="the robot file: only its wrench topics, and the arms must be still")
+    p.add_argument("--json", help="also write the fits as JSON here")
+    p.set_defaults(func=cmd_ft_calibrate)
+
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate one arm's base against the other from a joined-hands recording",
+        description="Both hands rigidly joined (robot file: calibration.tool_E_T_probe_E) and guided through the "
+                    "workspace: fit the rigid motion between the joined point's two forward-kinematics paths, print "
+                    "the RMS before and after, and (--write) put the corrected base into the robot file.")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--robot", type=Path, required=True, help="the robot file (robot.yaml)")
+    p.add_argument("--method", choices=("kabsch", "icp"), default="kabsch",
+                   help="kabsch: synchronised timestamps, closed form (default); icp: registration without them "
+                        "(needs small_gicp)")
+    p.add_argument("--span", type=time_span, help="use only start,end (s from the bag's start)")
+    p.add_argument("--write", action="store_true", help="write the corrected base pose into the robot file")
+    p.add_argument("--out", help="write a corrected copy of the robot file here instead")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = subparsers.add_parser(
+        "simulate-calibration", help="simulate a joined-hands calibration recording (a known base error)",
+        description="The two hands joined and guided through the workspace (kinematics only), the probe arm's true "
+                    "base off by --base-error. Writes DIR/recording.bag (or DIR/recording/), DIR/robot.yaml with the "
+                    "nominal bases, and DIR/calibration_truth.json with the true ones.")
+    p.add_argument("--out", required=True, help="folder to write into")
+    p.add_argument("--base-error", type=base_error, help="the probe arm's base error dx,dy,dz,roll,pitch,yaw")
+    p.add_argument("--bag", choices=BAG_FORMATS, default="ros1", help="bag format (default ros1)")
+    p.add_argument("--waypoints", type=positive_int, default=8, help="waypoints of the guided path (default 8)")
+    p.add_argument("--rate", type=positive_float, default=100.0, help="joint-state rate, Hz (default 100)")
+    p.add_argument("--joint-noise", type=joint_noise, default=0.0, help="joint-encoder noise sigma, rad (default 0)")
+    p.add_argument("--fixed-probe", action="store_true", help="the probe arm's set-up has the fixed probe")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the path and the noise (default 0)")
+    p.set_defaults(func=cmd_simulate_calibration)

@@ -1,0 +1,176 @@
+"""Writing ROS bags (ROS 1, ROS 2 sqlite3, ROS 2 MCAP) from arrays, with rosbags' writers and serialisers.
+
+Used by the simulator to make recordings a robot would have made. A bag is a list
+of :class:`TopicData`, each one topic of one kind:
+
+- ``franka_state``: ``franka_msgs/FrankaState`` with ``q`` ``(N, 7)`` and ``K_F_ext_hat_K`` ``(N, 6)``
+  (``O_F_ext_hat_K`` too when given; every other field zero);
+- ``joint_state``: ``sensor_msgs/JointState`` with ``names`` and ``position`` ``(N, n)``;
+- ``wrench_stamped``: ``geometry_msgs/WrenchStamped`` ``(N, 6)`` in ``frame_id``;
+- ``tf_static``: one ``tf2_msgs/TFMessage`` holding ``transforms`` ``[(parent, child, (4, 4))]``.
+
+Stamps are ``t_ns`` ``(N,)`` integers (ns, ROS time); each message is logged at its
+own stamp, and messages are written in time order across topics.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from multiscope.errors import ConfigError, OutputError
+from multiscope.recordings import types as T
+
+FORMATS = ("ros1", "ros2", "ros2-mcap")
+KIND_TYPES = {"franka_state": T.FRANKA_STATE, "joint_state": T.JOINT_STATE,
+              "wrench_stamped": T.WRENCH_STAMPED, "tf_static": T.TF_MESSAGE}
+
+
+@dataclass
+class TopicData:
+    """One topic to write (see the module docstring); ``t_ns`` ``(N,)`` int64 stamps."""
+
+    topic: str
+    kind: str
+    t_ns: np.ndarray
+    values: dict = field(default_factory=dict)
+    frame_id: str = ""
+
+
+def bag_path(folder: str | os.PathLike, fmt: str) -> Path:
+    """Where :func:`write_bag` puts a recording in ``folder``: ``recording.bag`` (ROS 1) or ``recording/`` (ROS 2)."""
+    return Path(folder) / ("recording.bag" if fmt == "ros1" else "recording")
+
+
+class _Messages:
+    """Builds messages of one type store (ROS 1 or 2) quickly: constant fields made once."""
+
+    def __init__(self, ros: int):
+        self.ros = ros
+        self.store = T.typestore(ros)
+        types = self.store.types
+        self.Time = types["builtin_interfaces/msg/Time"]
+        self.Header = types["std_msgs/msg/Header"]
+        self.FrankaState = types[T.FRANKA_STATE]
+        self.Errors = types["franka_msgs/msg/Errors"]
+        self.JointState = types[T.JOINT_STATE]
+        self.WrenchStamped = types[T.WRENCH_STAMPED]
+        self.Wrench = types["geometry_msgs/msg/Wrench"]
+        self.Vector3 = types["geometry_msgs/msg/Vector3"]
+        self.TFMessage = types[T.TF_MESSAGE]
+        self.TransformStamped = types["geometry_msgs/msg/TransformStamped"]
+        self.Transform = types["geometry_msgs/msg/Transform"]
+        self.Quaternion = types["geometry_msgs/msg/Quaternion"]
+        errors = self.Errors(*([False] * len(self.Errors.__dataclass_fields__)))
+        self._franka_constant = {}
+        for name, f in self.FrankaState.__dataclass_fields__.items():
+            if name in ("header", "q", "K_F_ext_hat_K", "O_F_ext_hat_K"):
+                continue
+            if name in ("current_errors", "last_motion_errors"):
+                self._franka_constant[name] = errors
+            elif name == "robot_mode":
+                self._franka_constant[name] = 2  # ROBOT_MODE_MOVE
+            elif "ndarray" in str(f.type):
+                self._franka_constant[name] = np.zeros(_FRANKA_SIZES.get(name, 7))
+            else:
+                self._franka_constant[name] = 0.0
+
+    def header(self, t_ns: int, frame_id: str, seq: int):
+        stamp = self.Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+        if self.ros == 1:
+            return self.Header(seq=seq, stamp=stamp, frame_id=frame_id)
+        return self.Header(stamp=stamp, frame_id=frame_id)
+
+    def serialize(self, msg, msgtype: str) -> bytes:
+        return self.store.serialize_ros1(msg, msgtype) if self.ros == 1 else self.store.serialize_cdr(msg, msgtype)
+
+    def messages(self, data: TopicData):
+        """Yield ``(t_ns, bytes)`` for every message of ``data``."""
+        msgtype = KIND_TYPES[data.kind]
+        v = data.values
+        if data.kind == "franka_state":
+            q, k = np.asarray(v["q"], float), np.asarray(v["K_F_ext_hat_K"], float)
+            o = np.asarray(v.get("O_F_ext_hat_K", np.zeros_like(k)), float)
+            for i, t in enumerate(data.t_ns):
+                msg = self.FrankaState(header=self.header(int(t), data.frame_id, i), q=q[i], K_F_ext_hat_K=k[i],
+                                       O_F_ext_hat_K=o[i], **self._franka_constant)
+                yield int(t), self.serialize(msg, msgtype)
+        elif data.kind == "joint_state":
+            names = list(v["names"])
+            pos = np.asarray(v["position"], float)
+            empty = np.zeros(0)
+            for i, t in enumerate(data.t_ns):
+                msg = self.JointState(header=self.header(int(t), data.frame_id, i), name=names, position=pos[i],
+                                      velocity=empty, effort=empty)
+                yield int(t), self.serialize(msg, msgtype)
+        elif data.kind == "wrench_stamped":
+            w = np.asarray(v["wrench"], float)
+            for i, t in enumerate(data.t_ns):
+                wrench = self.Wrench(force=self.Vector3(*w[i, :3]), torque=self.Vector3(*w[i, 3:]))
+                msg = self.WrenchStamped(header=self.header(int(t), data.frame_id, i), wrench=wrench)
+                yield int(t), self.serialize(msg, msgtype)
+        elif data.kind == "tf_static":
+            from scipy.spatial.transform import Rotation
+
+            t = int(data.t_ns[0])
+            transforms = []
+            for j, (parent, child, M) in enumerate(v["transforms"]):
+                qx, qy, qz, qw = Rotation.from_matrix(np.asarray(M)[:3, :3]).as_quat()
+                tr = self.Transform(translation=self.Vector3(*np.asarray(M)[:3, 3]),
+                                    rotation=self.Quaternion(x=qx, y=qy, z=qz, w=qw))
+                transforms.append(self.TransformStamped(header=self.header(t, parent, j), child_frame_id=child,
+                                                        transform=tr))
+            yield t, self.serialize(self.TFMessage(transforms=transforms), msgtype)
+        else:  # pragma: no cover - guarded by write_bag
+            raise ConfigError(f"unknown topic kind {data.kind!r}")
+
+
+_FRANKA_SIZES = {"cartesian_collision": 6, "cartesian_contact": 6, "elbow": 2, "elbow_d": 2, "F_x_Cee": 3,
+                 "I_ee": 9, "F_x_Cload": 3, "I_load": 9, "F_x_Ctotal": 3, "I_total": 9, "O_T_EE": 16,
+                 "O_T_EE_d": 16, "F_T_EE": 16, "EE_T_K": 16}
+
+
+def write_bag(path: str | os.PathLike, fmt: str, topics: list[TopicData]) -> Path:
+    """Write ``topics`` into a new bag at ``path`` (a ``.bag`` file for ``ros1``, a folder for ROS 2).
+
+    Raises:
+        ConfigError: an unknown format or topic kind.
+        OutputError: ``path`` exists already (bags are never overwritten) or cannot be written.
+    """
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    if fmt not in FORMATS:
+        raise ConfigError(f"bag format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    for data in topics:
+        if data.kind not in KIND_TYPES:
+            raise ConfigError(f"{data.topic}: unknown topic kind {data.kind!r}")
+    path = Path(path)
+    if path.exists():
+        raise OutputError(f"{path}: exists already; a bag is never overwritten (remove it, or choose another --out)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ros = 1 if fmt == "ros1" else 2
+    builder = _Messages(ros)
+    if ros == 1:
+        writer = Writer1(path)
+    else:
+        plugin = StoragePlugin.MCAP if fmt == "ros2-mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(path, version=Writer2.VERSION_LATEST, storage_plugin=plugin)
+    try:
+        with writer:
+            connections = []
+            for data in topics:
+                msgtype = KIND_TYPES[data.kind]
+                kwargs = {"latching": 1} if ros == 1 and data.kind == "tf_static" else {}
+                connections.append(writer.add_connection(data.topic, msgtype, typestore=builder.store, **kwargs))
+            streams = [list(builder.messages(data)) for data in topics]
+            order = sorted((t, k, i) for k, stream in enumerate(streams) for i, (t, _) in enumerate(stream))
+            for t, k, i in order:
+                writer.write(connections[k], t, streams[k][i][1])
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    return path
