@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[sim,bags,test,bench]'
+	$(BIN)/python -m pip install -q -e '.[sim,bags,calib,test,bench]'
 	touch $(STAMP)
 
 .PHONY: demo test bench install

@@ -100,7 +100,7 @@ class ContactSettings:
     margin_s: float = 0.02
     still_tol: float = 2e-3
     windows: tuple[tuple[float, float], ...] | None = None
-    covariance_floor: tuple[float, float] = (0.0, 0.0)
+    covariance_floor: tuple[float, float] = (0.05, 0.004)
     max_gap_s: float = 0.1
     spike_force: float = 20.0
     spike_sigmas: float = 30.0
