@@ -10,7 +10,8 @@ of :class:`TopicData`, each one topic of one kind:
 - ``tf_static``: one ``tf2_msgs/TFMessage`` holding ``transforms`` ``[(parent, child, (4, 4))]``.
 
 Stamps are ``t_ns`` ``(N,)`` integers (ns, ROS time); each message is logged at its
-own stamp, and messages are written in time order across topics.
+own stamp (or at ``log_ns`` when given: a sensor clock apart from the recorder's),
+and messages are written in log-time order across topics.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class TopicData:
     t_ns: np.ndarray
     values: dict = field(default_factory=dict)
     frame_id: str = ""
+    log_ns: np.ndarray | None = None
 
 
 def bag_path(folder: str | os.PathLike, fmt: str) -> Path:
@@ -167,7 +169,8 @@ def write_bag(path: str | os.PathLike, fmt: str, topics: list[TopicData]) -> Pat
                 msgtype = KIND_TYPES[data.kind]
                 kwargs = {"latching": 1} if ros == 1 and data.kind == "tf_static" else {}
                 connections.append(writer.add_connection(data.topic, msgtype, typestore=builder.store, **kwargs))
-            streams = [list(builder.messages(data)) for data in topics]
+            streams = [[(int(data.log_ns[i]) if data.log_ns is not None else t, raw)
+                        for i, (t, raw) in enumerate(builder.messages(data))] for data in topics]
             order = sorted((t, k, i) for k, stream in enumerate(streams) for i, (t, _) in enumerate(stream))
             for t, k, i in order:
                 writer.write(connections[k], t, streams[k][i][1])

@@ -86,14 +86,14 @@ class RecordingOptions:
     probe_sensor: SensorModel = SensorModel(bias=(2.0, 0.1), noise=(0.03, 0.002))  # a wrist F/T sensor
     joint_noise: float = 0.0
     seed: int = 0
-    start_still_s: float = 0.5
-    transit_s: float = 0.4
-    hold_s: float = 0.3
-    approach_speed: float = 0.05
+    start_still_s: float = 0.3
+    transit_s: float = 0.25
+    hold_s: float = 0.25
+    approach_speed: float = 0.1
     min_approach_s: float = 0.1
-    ramp_s: float = 0.05
-    contact_s: float = 0.4
-    retreat_s: float = 0.3
+    ramp_s: float = 0.03
+    contact_s: float = 0.25
+    retreat_s: float = 0.2
 
 
 def _smooth(n: int) -> np.ndarray:
