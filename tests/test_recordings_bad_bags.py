@@ -181,3 +181,17 @@ def test_bad_flags(tmp_path, robot_yaml, capsys):
     (tmp_path / "recording.bag").write_text("")
     assert_user_error(run(capsys, "simulate", "--seed", "1", "--bag", "ros1", "--out", tmp_path),
                       "recording.bag exists already")
+
+
+def test_the_documented_robot_file_loads():
+    """docs/robot_paper_setup.yaml (the paper's set-up) is a valid robot file."""
+    from pathlib import Path
+
+    from multiscope.recordings.robot_file import load_robot_file
+
+    robot_file = load_robot_file(Path(__file__).resolve().parents[1] / "docs" / "robot_paper_setup.yaml")
+    probe = robot_file.robot.arm("probe")
+    assert probe.fixed and probe.ee_link == "panda_link8" and robot_file.signals["probe"].gripper is None
+    assert robot_file.signals["probe"].wrench.ee_T_sensor[2, 3] == 0.0333
+    assert robot_file.signals["tool"].wrench.field == "K_F_ext_hat_K"
+    assert robot_file.calibration.arm == "probe"
