@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -202,7 +203,7 @@ def cmd_import_bag(args) -> int:
         print(f"  {i + 1:<2d} {a:7.3f}..{b:7.3f}   {forces[0]:9.3f}  {forces[1]:10.3f}  {sig[0]:12.4f}  {sig[1]:13.4f}")
     for s in result.skipped:
         print(f"multiscope import-bag: warning: {args.bag}: {s['window_s'][0]:.3f}..{s['window_s'][1]:.3f} s left "
-              f"out: {s['reason']}", file=__import__("sys").stderr)
+              f"out: {s['reason']}", file=sys.stderr)
     path = out / "episode.json"
     save_episode(episode, path)
     print(f"wrote {path}")

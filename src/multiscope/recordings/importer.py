@@ -35,7 +35,7 @@ from multiscope.errors import RecordingError
 from multiscope.recordings import signal as S
 from multiscope.recordings import types as T
 from multiscope.recordings.bag import Bag, Stream
-from multiscope.recordings.frames import rotate_wrenches, wrench_adjoint, wrench_to_frame
+from multiscope.recordings.frames import rotate_wrenches, wrench_to_frame
 from multiscope.recordings.robot_file import ContactSettings, RobotFile
 from multiscope.transforms import invert
 
@@ -247,8 +247,3 @@ def import_bag(bag_path: str | os.PathLike, robot_file: RobotFile) -> ImportResu
     )
     return ImportResult(episode, records, skipped, duration)
 
-
-def covariance_in(E_T_S: np.ndarray, cov_S: np.ndarray) -> np.ndarray:
-    """A wrench covariance ``(6, 6)`` in S moved to E: ``A C A^T``."""
-    A = wrench_adjoint(E_T_S)
-    return A @ cov_S @ A.T

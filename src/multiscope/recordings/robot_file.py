@@ -59,7 +59,7 @@ from multiscope.episode import ARMS, ObjectRef
 from multiscope.errors import ConfigError
 from multiscope.robot.config import FORMAT as ROBOT_FORMAT
 from multiscope.robot.config import VERSION as ROBOT_VERSION
-from multiscope.robot.config import RobotConfig
+from multiscope.robot.config import DATA_DIR, RobotConfig
 from multiscope.robot.kinematics import xyz_rpy_to_matrix
 
 FORMAT = "multiscope.robot_file"
@@ -266,6 +266,10 @@ def robot_file_from_dict(data, path: str | os.PathLike) -> RobotFile:
         description["arms"][arm] = {k: v for k, v in entry.items() if k in DESCRIPTION_KEYS}
         signals[arm] = _signals(c, entry, f"arms.{arm}")
     robot = RobotConfig.from_dict(description, source=str(path), base_dir=path.parent)
+    for arm in ARMS:  # a URDF of the user's own: absolute, so that episodes written elsewhere still find it
+        urdf = robot.arm(arm).urdf_path.resolve()
+        if urdf.parent != DATA_DIR:
+            description["arms"][arm]["urdf"] = str(urdf)
     for arm in ARMS:
         if robot.arm(arm).fixed and signals[arm].gripper is not None:
             c.fail(f"arms.{arm}.gripper", "given, but the arm is fixed (a rigid mount has no gripper)")
