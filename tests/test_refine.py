@@ -146,3 +146,19 @@ def test_refined_variances_never_exceed_the_priors_from_any_start_in_the_box(pro
         result = refine(objects, observations, {"tool": start[:3], "probe": start[3:]}, config)
         worst = max(worst, float(np.max(np.diag(result.covariance) / prior_var)))
     assert worst <= 1.0, worst
+
+
+def test_seated_contacts_at_the_truth_land_on_the_true_contacts_and_explain_them(problem):
+    objects, observations, truth, config = problem
+    p = _Problem(objects, observations, config)
+    seated = p.seated_contacts(TRUTH)
+    # Within two sample spacings of the true contact, and each within the models' floors of both lines and surfaces.
+    assert np.linalg.norm(seated - truth.contact_points_W, axis=1).max() < 0.003
+    rows = p.point_residuals(TRUTH, seated, np.arange(len(observations)))
+    assert np.abs(rows[:, 4:6]).max() < 3.0  # on both surfaces (0.3 mm units)
+    # Only the pokes asked for move; the others keep what they were given.
+    given = truth.contact_points_W + 0.01
+    some = np.array([True, False, True, False, False])
+    partly = p.seated_contacts(TRUTH, some, given)
+    np.testing.assert_array_equal(partly[~some], given[~some])
+    np.testing.assert_array_equal(partly[some], seated[some])

@@ -7,7 +7,7 @@ candidates) that is expected to shrink the belief most, in the spirit of Hebert
 et al., "The next best touch for model-based localization" (ICRA 2013), with
 a D-optimal criterion:
 
-    gain(t) = P(touch | t) * mean_s [ log det(L + I_t(s)) - log det(L) ]
+    gain(t) = P(touch | t) * mean_s [ log det(L + I_t(s)) - log det(L) ] * (0.25 + novelty(t))
 
 - ``L`` is the current belief's information (the inverse of both objects'
   covariances, one block each);
@@ -19,7 +19,10 @@ a D-optimal criterion:
   (:func:`multiscope.estimator.bounds.pose_information`: the contact and the force
   are nuisance parameters);
 - ``P(touch | t)`` is the share of the belief's samples under which the probe's path
-  meets the tool (the robustness of :class:`TargetChooser`).
+  meets the tool (the robustness of :class:`TargetChooser`);
+- ``novelty(t)`` (:meth:`TargetChooser.novelty`) how new its direction and place are:
+  without it (measured on an unseen spatula, 10 seeds, 3 pokes) the gain alone chose
+  worse pokes than the robust-and-new rule: 0.75 cm against 0.38 cm.
 
 Nothing here reads a true pose: only the belief and the models. The log-det is
 unchanged by the choice of units (m against rad), which is why it is the criterion.
@@ -43,6 +46,10 @@ EXPECTED_FORCE = 3.0
 #: estimator's own model floors are worth (a noiseless sensor still leaves the models' error).
 MODEL_NOISE = 0.01
 FORCE_FLOOR, TORQUE_FLOOR = 0.5, 0.5 * 0.05  # N and N*m, the floors of the stated noise at 100 %
+#: The gain is weighed by ``NOVELTY_FLOOR + novelty`` (TargetChooser.novelty: a new direction or place):
+#: the linearised gain at the belief's samples trusts the belief's shape, and a repeat of a poke the
+#: estimator has already used adds less than its information says (its contact is the same nuisance).
+NOVELTY_FLOOR = 0.25
 
 
 def _whitening(wrench: np.ndarray, level: float) -> np.ndarray:
@@ -130,7 +137,9 @@ class InformationChooser:
         L = self._information(beliefs)
         n = max(len(beliefs["tool"].samples), len(beliefs["probe"].samples))
         samples = self.rng.choice(n, size=min(self.n_samples, n), replace=False)
-        scores = np.array([robust[i] * self.gain(pool[i], beliefs, L, samples) for i in picks])
+        tried = [d.plan.target for d in done]
+        scores = np.array([robust[i] * self.gain(pool[i], beliefs, L, samples)
+                           * (NOVELTY_FLOOR + self.base.novelty(pool[i], tried)) for i in picks])
         best = np.argsort(-scores, kind="stable")
         self.last_gains = [(pool[picks[i]].name, float(scores[i])) for i in best]
         return [pool[picks[i]] for i in best[:limit]]
