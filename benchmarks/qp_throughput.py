@@ -3,8 +3,8 @@
 Prints problems/s for
 
 * the batched exact solver (``multiscope.estimator.cone_qp.solve_contact_wrench``)
-  at N = 1e5 and 1e6, n_fc = 8: its numpy kernel (the reference) and its
-  optional numba kernel, one thread and one thread per CPU;
+  at N = 1e5 and 1e6, n_fc = 8: its numba kernel (the fast path), one thread
+  and one thread per CPU, and its numpy reference kernel (one thread);
 * a per-problem ``scipy.optimize.nnls`` loop (whitened 6 x n_fc problems built
   beforehand, vectorised, outside the timer: only the solver calls are timed);
 * a per-problem cvxpy loop, one small QP built and solved at a time (the way
@@ -121,7 +121,7 @@ def main() -> None:
         problems = make_problems(n, rng)
         for backend in backends:
             solve_contact_wrench(*problems, backend=backend)  # warm up (numba: compile or load)
-            for workers in sorted({1, cpus}):
+            for workers in sorted({1, cpus}) if backend == "numba" else [1]:  # the reference is serial
                 dt, cpu = time_best(
                     lambda: solve_contact_wrench(*problems, workers=workers, backend=backend),
                     5 if n <= 200_000 else 3,
@@ -169,7 +169,7 @@ def main() -> None:
         f"max |loss - loss_nnls| = {np.max(np.abs(sol.loss - loss_nnls)):.2e} "
         f"(losses up to {np.max(loss_nnls):.3g}; max relative {np.max(np.abs(sol.loss - loss_nnls) / np.maximum(loss_nnls, 1e-300)):.1e}); "
         f"max |B alpha - B alpha_nnls| = {np.max(np.abs(sol.predicted_wrench[: len(pred_nnls)] - pred_nnls)):.2e} N or N m "
-        f"(numpy kernel; default backend: max |loss - loss_nnls| = {np.max(np.abs(sol_fast.loss - loss_nnls)):.2e})"
+        f"(numpy reference; default backend: max |loss - loss_nnls| = {np.max(np.abs(sol_fast.loss - loss_nnls)):.2e})"
     )
 
     try:

@@ -18,7 +18,7 @@ try:
     import numba  # noqa: F401
 
     BACKENDS = ["numpy", "numba"]
-except ImportError:  # the numpy kernel is the reference; numba is optional
+except ImportError:  # numba is a core dependency; without it only the numpy reference runs
     BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skip(reason="numba not installed"))]
 
 
@@ -199,6 +199,22 @@ def test_degenerate_problems_match_nnls(backend):
         if W is None:
             assert np.all(sol.alpha[outward] == 0.0)
             np.testing.assert_allclose(sol.loss[outward], 0.5 * np.sum(G[outward] ** 2, axis=1), rtol=1e-14)
+
+
+def test_hand_worked_ray_and_interior_optima(backend):
+    """A 4-edge cone at 45 deg about z, contact at E's origin (so M = I): projections by hand."""
+    D = friction_cone_generators(np.array([[0.0, 0.0, 1.0]] * 2), 1.0, 4)
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(D[0], [[s, 0, s], [0, s, s], [-s, 0, s], [0, -s, s]], atol=1e-15)
+    # A pure x force is outside the cone: its projection is onto edge 0, alpha = x . d_0 = s,
+    # f = s d_0 = (1/2, 0, 1/2), loss = 1/2 |(1/2, 0, -1/2)|^2 = 1/4. A z force is inside: loss 0.
+    G = np.array([[1.0, 0, 0, 0, 0, 0], [0, 0, 2.0, 0, 0, 0]])
+    sol = solve_contact_wrench(np.zeros((2, 3)), D, G, backend=backend)
+    np.testing.assert_allclose(sol.alpha[0], [s, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(sol.force, [[0.5, 0, 0.5], [0, 0, 2.0]], atol=1e-15)
+    np.testing.assert_allclose(sol.loss, [0.25, 0.0], atol=1e-15)
+    # The interior decomposition: f* = 2 z = t s_sum + a d_j + b d_j+1 with s_sum = 4 s z, so t = 1/(2 s), a = b = 0.
+    np.testing.assert_allclose(sol.alpha[1], np.full(4, 1 / (2 * s)), atol=1e-14)
 
 
 @pytest.mark.skipif("numba" not in BACKENDS, reason="numba not installed")
