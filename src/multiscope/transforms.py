@@ -90,17 +90,6 @@ def skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def pose_from_xyz_quat(xyz_quat: np.ndarray) -> np.ndarray:
-    """``[x, y, z, qx, qy, qz, qw]`` (PyBullet/ROS quaternion order) to a ``(4, 4)`` matrix."""
-    from scipy.spatial.transform import Rotation
-
-    xyz_quat = np.asarray(xyz_quat, dtype=float)
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(xyz_quat[3:7]).as_matrix()
-    T[:3, 3] = xyz_quat[:3]
-    return T
-
-
 def wrap_angle(theta: np.ndarray | float) -> np.ndarray:
     """Wrap angles to ``[-pi, pi)``."""
     return (np.asarray(theta, dtype=float) + np.pi) % (2 * np.pi) - np.pi

@@ -55,16 +55,6 @@ class ObjectGeometry:
     face_offsets: np.ndarray  # (F,) where each face starts in face_flat
     face_sizes: np.ndarray  # (F,) samples per face
     cone_extra: np.ndarray  # (M,) rad
-    mesh_vertices: np.ndarray  # (V, 3) the mesh, for exact distances
-    mesh_faces: np.ndarray  # (T, 3)
-
-    def exact_sdf(self, points_O: np.ndarray) -> np.ndarray:
-        """Exact signed distance ``(n,)`` (m, negative inside) of points ``(n, 3)`` to the mesh (libigl's AABB tree)."""
-        import igl
-
-        distance, _, _, _ = igl.signed_distance(np.ascontiguousarray(points_O, dtype=float), self.mesh_vertices,
-                                                self.mesh_faces)
-        return np.asarray(distance, dtype=float)
 
     @classmethod
     def from_model(cls, model: ObjectModel, motion_radius: float, max_neighbors: int = 24) -> "ObjectGeometry":
@@ -125,9 +115,7 @@ class ObjectGeometry:
         sizes = np.array([len(f) for f in faces])
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         return cls(model.name, points, normals, faces, neighbors, model.sdf, float(model.grasp_width), tree, face_of,
-                   center, radius, np.concatenate(faces), offsets, sizes, cone_extra,
-                   np.ascontiguousarray(model.mesh.vertices, dtype=float),
-                   np.ascontiguousarray(model.mesh.faces, dtype=np.int64))
+                   center, radius, np.concatenate(faces), offsets, sizes, cone_extra)
 
     def random_in_faces(self, face: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random sample index of each face in ``face`` (any shape)."""

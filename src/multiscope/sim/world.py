@@ -280,12 +280,3 @@ class SimWorld:
                 if c[8] < closest:
                     closest, what = float(c[8]), label
         return closest, what
-
-    def objects_collide(self) -> bool:
-        """Whether PyBullet reports any contact between the two objects (should stay False)."""
-        if not ("tool" in self.held and "probe" in self.held):
-            return False
-        p.performCollisionDetection(physicsClientId=self.client)
-        return bool(
-            p.getContactPoints(self.held["tool"].body, self.held["probe"].body, physicsClientId=self.client)
-        )
