@@ -17,13 +17,12 @@ import numpy as np
 import pytest
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.cli import build_parser, main
 from multiscope.cli.estimate_cmd import _config
 from multiscope.episode import episode_from_dict, load_episode
 from multiscope.errors import ConfigError, EpisodeError, MultiscopeError, OutputError
 from multiscope.estimator.config import EstimatorConfig, config_from_dict
-
-ARMS = ("tool", "probe")
 
 
 # ---------------------------------------------------------------------------------------------

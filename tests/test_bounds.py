@@ -5,6 +5,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from multiscope.arms import ARMS
 from multiscope.estimator.api import object_setup  # noqa: E402
 from multiscope.estimator.bounds import bound_summary, pose_crlb, pose_information  # noqa: E402
 from multiscope.estimator.config import EstimatorConfig  # noqa: E402
@@ -12,8 +13,6 @@ from multiscope.estimator.observations import observations_from_episode  # noqa:
 from multiscope.models import load_model  # noqa: E402
 from multiscope.prior import DEFAULT_PRIOR  # noqa: E402
 from multiscope.sim.simulate import simulate_episode  # noqa: E402
-
-ARMS = ("tool", "probe")
 
 
 @pytest.fixture(scope="module")

@@ -11,11 +11,10 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from multiscope.arms import ARMS
 from multiscope.cli import main
 from multiscope.episode import load_truth
 from multiscope.experiments.evaluate import pose_errors
-
-ARMS = ("tool", "probe")
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode, ObjectRef
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
@@ -16,7 +17,6 @@ from multiscope.robot.config import load_robot_config
 from multiscope.robot.hand import GraspRule
 from synthetic import box_model, probe_model, synthetic_observations
 
-ARMS = ("tool", "probe")
 CONTACTS = [((0.012, 0.0, 0.08), (1, 0, 0)), ((-0.01, 0.0, 0.10), (-1, 0, 0)), ((0.003, 0.0, 0.12), (0, 0, 1))]
 CONFIG = EstimatorConfig(seed=5, n_opp=12, n_opp_search=24, n_pairs_scored=48, scope_steps=3, refine_modes=1,
                          refine_restarts=2)

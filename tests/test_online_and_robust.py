@@ -11,9 +11,9 @@ pytest.importorskip("pybullet")
 
 from test_bad_inputs import run  # noqa: E402
 
+from multiscope.arms import ARMS
 from multiscope.estimator.credible import CHI2_3_90, Tolerance, more_pokes_needed, normalised_error, region_90  # noqa: E402
 
-ARMS = ("tool", "probe")
 PARTICLES = "30"
 
 

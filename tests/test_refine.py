@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize._numdiff import approx_derivative
 
+from multiscope.arms import ARMS
 from multiscope.estimator.api import object_setup
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.observations import observations_from_episode
@@ -11,7 +12,6 @@ from multiscope.estimator.refine import _Problem, refine
 from multiscope.models import load_model
 from multiscope.prior import DEFAULT_PRIOR
 
-ARMS = ("tool", "probe")
 TRUTH = {"tool": np.array([0.008, -0.006, np.deg2rad(6.0)]), "probe": np.array([0.003, 0.004, np.deg2rad(-4.0)])}
 
 

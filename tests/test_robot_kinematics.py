@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
+from multiscope.arms import ARMS
 from multiscope.errors import ConfigError
 from multiscope.robot.config import load_robot_config
-
-ARMS = ("tool", "probe")
 
 
 def _random_q(arm, rng, n):

@@ -5,6 +5,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from multiscope.arms import ARMS
 from multiscope.errors import ConfigError  # noqa: E402
 from multiscope.models import load_model  # noqa: E402
 from multiscope.prior import DEFAULT_PRIOR  # noqa: E402
@@ -12,8 +13,6 @@ from multiscope.sim.simulate import draw_offset  # noqa: E402
 from multiscope.robot.hand import grasp_rule  # noqa: E402
 from multiscope.sim.world import SimWorld, grasp_problem  # noqa: E402
 from multiscope.transforms import invert, matrix_to_pose2d  # noqa: E402
-
-ARMS = ("tool", "probe")
 
 
 @pytest.fixture(scope="module")

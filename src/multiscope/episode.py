@@ -60,9 +60,9 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.errors import ConfigError, EpisodeError
 
-ARMS = ("tool", "probe")
 EPISODE_FORMAT = "multiscope.episode"
 TRUTH_FORMAT = "multiscope.truth"
 VERSION = 1

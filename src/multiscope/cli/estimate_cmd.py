@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.cli.args import (action_count, add_aim_option, noise_fraction, particle_count, pose_triple,
                                  positive_float, seed)
 from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError, MultiscopeError
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
-
-ARMS = ("tool", "probe")
 
 
 def _index_list(text: str) -> list[int]:

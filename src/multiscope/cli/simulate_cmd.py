@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.cli.args import action_count, add_aim_option, noise_fraction, pose_triple, positive_int, seed
 from multiscope.cli.objects import add_mesh_options, load_objects
 from multiscope.errors import ConfigError
-
-ARMS = ("tool", "probe")
 
 
 def cmd_simulate(args) -> int:

@@ -13,13 +13,14 @@ from typing import Callable
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode
 from multiscope.errors import EpisodeError
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.credible import Tolerance, belief_covariance, more_pokes_needed, region_90
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.inputs import check_estimation_inputs
-from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope, ObjectSetup
+from multiscope.estimator.multiscope import ActionEstimate, MultiScope, ObjectSetup
 from multiscope.estimator.observations import observations_from_episode
 from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR, PoseBox

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from multiscope.estimator.refine import ARMS, _WrenchProblem
+from multiscope.arms import ARMS
+from multiscope.estimator.refine import _WrenchProblem
 
 
 def _fisher(objects, observations, true_poses, contacts_W, forces_W, config) -> np.ndarray:

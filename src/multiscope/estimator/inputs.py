@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from multiscope.episode import ARMS, Episode
+from multiscope.arms import ARMS
+from multiscope.episode import Episode
 from multiscope.errors import EpisodeError, MultiscopeError
 from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR, PoseBox

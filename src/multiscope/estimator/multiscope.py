@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.errors import EpisodeError
 from multiscope.estimator import cpfgrasp as cpf
 from multiscope.estimator import losses as L
@@ -42,7 +43,6 @@ from multiscope.prior import PoseBox
 from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
-ARMS = ("tool", "probe")
 #: What the models themselves leave uncertain (m, m, rad), added to a reported covariance: the grid
 #: SDF's error near sharp features (up to ~0.4 mm), a probe tip finer than the grid.
 COVARIANCE_FLOOR = np.array([0.0005, 0.0005, np.deg2rad(0.5)])

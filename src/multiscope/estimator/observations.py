@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode
 from multiscope.errors import ConfigError
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.estimator.multiscope import ARMS, ActionObservation, default_whitening, whitening_from_covariance
+from multiscope.estimator.multiscope import ActionObservation, default_whitening, whitening_from_covariance
 from multiscope.robot.config import RobotConfig, robot_from_episode_dict
 
 #: A contact's force must exceed this many standard deviations of the force noise.

@@ -35,10 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from multiscope.arms import ARMS
 from multiscope.estimator import losses as L
 from multiscope.transforms import pose2d_to_matrix, rot_y
-
-ARMS = ("tool", "probe")
 
 
 @dataclass(frozen=True)

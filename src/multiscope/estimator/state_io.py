@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.errors import MultiscopeError
 from multiscope.estimator import losses as L
-from multiscope.estimator.multiscope import (ARMS, ActionObservation, FilterState, MemoryEntry, MultiScope,
+from multiscope.estimator.multiscope import (ActionObservation, FilterState, MemoryEntry, MultiScope,
                                              action_scales)
 
 STATE_FORMAT = "multiscope.filter_state"

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 
-ARMS = ("tool", "probe")
 PLANES = (("x", "z", 0, 1), ("x", "θ", 0, 2), ("z", "θ", 1, 2))
 PLANE_COLOURS = ("tab:red", "tab:green", "tab:blue")
 

@@ -29,11 +29,12 @@ from typing import Callable
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode
 from multiscope.estimator.api import object_setup
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.credible import CHI2_3_90, belief_covariance, normalised_error
-from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope
+from multiscope.estimator.multiscope import ActionEstimate, MultiScope
 from multiscope.estimator.observations import observations_from_episode
 from multiscope.experiments.evaluate import pose_errors
 from multiscope.models import load_model

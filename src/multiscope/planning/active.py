@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.estimator.bounds import pose_information
 from multiscope.estimator.multiscope import ActionObservation
 from multiscope.planning.belief import PoseBelief
@@ -36,7 +37,6 @@ from multiscope.planning.choose import TargetChooser
 from multiscope.planning.plan import _Candidate
 from multiscope.planning.targets import PokeTarget
 
-ARMS = ("tool", "probe")
 #: The force a poke is expected to press with (N), as the simulator and the paper do.
 EXPECTED_FORCE = 3.0
 #: The wrench noise assumed when the episode states none, as a fraction of |F| and |T|: what the

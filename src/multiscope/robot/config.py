@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.errors import ConfigError
 from multiscope.robot.kinematics import SerialChain, xyz_rpy_to_matrix
 
@@ -54,7 +55,6 @@ DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_CONFIG_PATH = DATA_DIR / "bimanual_panda.json"
 FORMAT = "multiscope.robot"
 VERSION = 1
-ARMS = ("tool", "probe")
 #: An arm's base is at most this far from the world origin (m): a table-top set-up.
 MAX_BASE_DISTANCE = 10.0
 #: E is at most this far from the URDF's ee link (m): it is the centre of the finger pads.

@@ -14,6 +14,7 @@ import numpy as np
 from multiscope.sim._pybullet import p
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.episode import Episode, Truth
 from multiscope.errors import ConfigError
 from multiscope.models.object_model import ObjectModel
@@ -33,7 +34,7 @@ CAMERA_ALTERNATIVES = (np.array([0.75, 0.55, 0.45]), np.array([0.6, -0.3, 0.9]),
 
 def _clear_view(world, contact_W: np.ndarray, distance: float) -> np.ndarray:
     """The first camera direction from which a ray to the contact meets only the two objects (or nothing)."""
-    objects = {world.held[arm].body for arm in ("tool", "probe")}
+    objects = {world.held[arm].body for arm in ARMS}
     for candidate in (CAMERA_DIRECTION, *CAMERA_ALTERNATIVES):
         direction = candidate / np.linalg.norm(candidate)
         eye = contact_W + distance * direction
@@ -106,7 +107,7 @@ def render_scene(
     with SimWorld(robot) as world:
         world.hold("tool", tool, truth.poses["tool"])
         world.hold("probe", probe, truth.poses["probe"])
-        for arm in ("tool", "probe"):
+        for arm in ARMS:
             world.set_arm(arm, episode.joint_positions[arm][action])
             world.set_gripper(arm, episode.gripper_widths[arm][action])
         direction = _clear_view(world, contact_W, distance)

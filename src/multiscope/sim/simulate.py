@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode, ObjectRef, Truth
 from multiscope.errors import ConfigError, UnreachableError
 from multiscope.models.object_model import ObjectModel
@@ -45,7 +46,7 @@ from multiscope.planning.choose import TargetChooser
 from multiscope.planning.plan import PlanningScene, plan_poke
 from multiscope.planning.targets import PokeTarget, named_targets
 from multiscope.prior import DEFAULT_PRIOR
-from multiscope.robot.config import ARMS, RobotConfig, load_robot_config
+from multiscope.robot.config import RobotConfig, load_robot_config
 from multiscope.sim.poke import NORMAL_FORCE, SIM_MU, ExecutedPoke, execute_poke
 from multiscope.sim.wrench import TORQUE_FLOOR_LENGTH, add_wrench_noise, recorded_wrench, stated_covariance
 from multiscope.sim.world import SimWorld, grasp_problem

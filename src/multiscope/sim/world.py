@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from multiscope.arms import ARMS
 from multiscope.sim._pybullet import connect_direct, p
 import pybullet_data
 from scipy.spatial.transform import Rotation
@@ -36,7 +37,6 @@ from multiscope.robot.hand import grasp_rule
 from multiscope.sim.shapes import pybullet_mesh
 from multiscope.transforms import invert, pose2d_to_matrix
 
-ARMS = ("tool", "probe")
 PANDA_URDF = "franka_panda/panda.urdf"
 HAND_LINK = 8  # panda_hand in pybullet_data's panda.urdf
 N_ARM_JOINTS = 7
