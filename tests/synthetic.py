@@ -69,7 +69,7 @@ def synthetic_observations(tool, probe, tool_pose, probe_pose, contacts, force=3
     touches each point with its +z along -normal (the roll varies per action).
     Returns ``(observations, truth_contacts_W)``.
     """
-    from multiscope.estimator.multiscope import ActionObservation
+    from multiscope.estimator.observations import ActionObservation
     from multiscope.transforms import invert, pose2d_to_matrix
 
     rng = np.random.default_rng(seed)

@@ -122,7 +122,8 @@ def test_inflated_entry_lands_on_the_surface_for_a_line_that_passes_beside_a_thi
 
 def test_noise_widens_the_scales_by_what_it_does_to_the_line_of_action():
     from multiscope.estimator.config import EstimatorConfig
-    from multiscope.estimator.multiscope import ActionObservation, action_scales
+    from multiscope.estimator.multiscope import action_scales
+    from multiscope.estimator.observations import ActionObservation
 
     config = EstimatorConfig()
     wrench = np.array([0.0, 0.0, -3.0, 0.0, 0.0, 0.0])

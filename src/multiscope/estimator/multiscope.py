@@ -37,6 +37,7 @@ from multiscope.estimator import cpfgrasp as cpf
 from multiscope.estimator import losses as L
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
+from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.refine import Refinement, refine
 from multiscope.estimator.resampling import systematic_resample
 from multiscope.prior import PoseBox
@@ -48,23 +49,6 @@ from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, tran
 COVARIANCE_FLOOR = np.array([0.0005, 0.0005, np.deg2rad(0.5)])
 #: Solver evaluations for each restart of the joint refinement (the best is then refined fully).
 RESTART_EVALUATIONS = 40
-
-
-@dataclass(frozen=True)
-class ActionObservation:
-    """What one action gives the estimator, per arm: ``W_T_E`` ``(4, 4)``, wrench ``(6,)`` in E, whitening ``(6, 6)``.
-
-    ``sensor_sigma`` (arm -> ``(sigma_F, sigma_T)``, N and N*m) is set when the
-    episode states its sensor noise; the pair losses then widen their scales by
-    what that noise does to a contact point and a force direction.
-    """
-
-    W_T_E: dict[str, np.ndarray]
-    wrench: dict[str, np.ndarray]
-    whitening: dict[str, np.ndarray]
-    sensor_sigma: dict[str, tuple[float, float]] | None = None
-    action: int = -1  # its index in the episode
-    push_W: np.ndarray | None = None  # the commanded push direction (world), when the episode records it
 
 
 @dataclass(frozen=True)
@@ -206,19 +190,6 @@ class _Evaluation:
     score_c: np.ndarray  # S_C (Eq. 6) per pair, no memory
     score_opp: np.ndarray  # S_OPP (Eq. 7) per pair
     contact_E: dict[str, np.ndarray]  # (n, 3) per OPP
-
-
-def whitening_from_covariance(cov: np.ndarray) -> np.ndarray:
-    """``Sigma^{-1/2}`` of a ``(6, 6)`` covariance (symmetric positive definite)."""
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    if np.any(vals <= 0) or not np.all(np.isfinite(vals)):
-        raise EpisodeError("sensor_covariance: not positive definite")
-    return (vecs / np.sqrt(vals)) @ vecs.T
-
-
-def default_whitening(config: EstimatorConfig) -> np.ndarray:
-    """Whitening for ``Sigma_m = diag(sigma_F^2 I, sigma_T^2 I)`` from the configuration."""
-    return np.diag([1 / config.sigma_force] * 3 + [1 / config.sigma_torque] * 3)
 
 
 class MultiScope:

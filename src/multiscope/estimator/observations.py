@@ -12,17 +12,48 @@ of the observations, and :func:`observations_from_episode` says which and why.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.episode import Episode
-from multiscope.errors import ConfigError
+from multiscope.errors import ConfigError, EpisodeError
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.estimator.multiscope import ActionObservation, default_whitening, whitening_from_covariance
 from multiscope.robot.config import RobotConfig, robot_from_episode_dict
 
 #: A contact's force must exceed this many standard deviations of the force noise.
 CONTACT_SIGMAS = 5.0
+
+
+@dataclass(frozen=True)
+class ActionObservation:
+    """What one action gives the estimator, per arm: ``W_T_E`` ``(4, 4)``, wrench ``(6,)`` in E, whitening ``(6, 6)``.
+
+    ``sensor_sigma`` (arm -> ``(sigma_F, sigma_T)``, N and N*m) is set when the
+    episode states its sensor noise; the pair losses then widen their scales by
+    what that noise does to a contact point and a force direction.
+    """
+
+    W_T_E: dict[str, np.ndarray]
+    wrench: dict[str, np.ndarray]
+    whitening: dict[str, np.ndarray]
+    sensor_sigma: dict[str, tuple[float, float]] | None = None
+    action: int = -1  # its index in the episode
+    push_W: np.ndarray | None = None  # the commanded push direction (world), when the episode records it
+
+
+def whitening_from_covariance(cov: np.ndarray) -> np.ndarray:
+    """``Sigma^{-1/2}`` of a ``(6, 6)`` covariance (symmetric positive definite)."""
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    if np.any(vals <= 0) or not np.all(np.isfinite(vals)):
+        raise EpisodeError("sensor_covariance: not positive definite")
+    return (vecs / np.sqrt(vals)) @ vecs.T
+
+
+def default_whitening(config: EstimatorConfig) -> np.ndarray:
+    """Whitening for ``Sigma_m = diag(sigma_F^2 I, sigma_T^2 I)`` from the configuration."""
+    return np.diag([1 / config.sigma_force] * 3 + [1 / config.sigma_torque] * 3)
 
 
 def _force_sigma(episode: Episode, arm: str, action: int, config: EstimatorConfig) -> float:

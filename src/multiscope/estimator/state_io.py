@@ -27,8 +27,8 @@ from multiscope import files
 from multiscope.arms import ARMS
 from multiscope.errors import MultiscopeError
 from multiscope.estimator import losses as L
-from multiscope.estimator.multiscope import (ActionObservation, FilterState, MemoryEntry, MultiScope,
-                                             action_scales)
+from multiscope.estimator.multiscope import FilterState, MemoryEntry, MultiScope, action_scales
+from multiscope.estimator.observations import ActionObservation
 
 STATE_FORMAT = "multiscope.filter_state"
 STATE_VERSION = 1

@@ -31,7 +31,7 @@ import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.estimator.bounds import pose_information
-from multiscope.estimator.multiscope import ActionObservation
+from multiscope.estimator.observations import ActionObservation
 from multiscope.planning.belief import PoseBelief
 from multiscope.planning.choose import TargetChooser
 from multiscope.planning.plan import _Candidate
