@@ -39,7 +39,7 @@ from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.refine import Refinement, refine
-from multiscope.estimator.resampling import systematic_resample
+from multiscope.estimator.resampling import elite_resample, weights_from_scores
 from multiscope.prior import PoseBox
 from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
@@ -184,12 +184,96 @@ class FilterState:
 
 @dataclass
 class _Evaluation:
+    """What :meth:`MultiScope.weigh` makes of one population: the scored tool x probe pairs."""
+
     states: dict[str, cpf.ClpState]
     pair_t: np.ndarray  # (P,) indices into the tool population
     pair_p: np.ndarray
     score_c: np.ndarray  # S_C (Eq. 6) per pair, no memory
     score_opp: np.ndarray  # S_OPP (Eq. 7) per pair
     contact_E: dict[str, np.ndarray]  # (n, 3) per OPP
+
+
+@dataclass
+class Proposal:
+    """The first step's population (:meth:`MultiScope.propose`).
+
+    Attributes:
+        poses: arm -> ``(n, 3)`` the carried pairs' poses first, then fresh prior draws.
+        clp_idx: arm -> the CLPs each pose starts from (sample indices).
+        initial: arm -> the first action's starting population (the prior draws).
+        n_carried: how many leading poses were carried in (the aligned pairs).
+    """
+
+    poses: dict[str, np.ndarray]
+    clp_idx: dict[str, np.ndarray]
+    initial: dict[str, np.ndarray] | None
+    n_carried: int
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """The consistency check of the pairs carried into a new action (:func:`consistency_check`).
+
+    Attributes:
+        cloud: arm -> ``(points_E (Q, 3), weights (Q,))``, the previous action's contact cloud
+            (Eq. 8): the carried contacts, weighted by their consistency with the new action.
+        score_c0: mean finite ``S_C`` of the carried pairs under the new action (inf if none).
+        dropout: whether memory dropout fires (``S_C0 > delta_c * max(S_C-1, 1)``).
+    """
+
+    cloud: dict[str, tuple[np.ndarray, np.ndarray]]
+    score_c0: float
+    dropout: bool
+
+
+@dataclass(frozen=True)
+class Carried:
+    """What the last step hands to the next action (:func:`carry`).
+
+    Attributes:
+        poses: arm -> ``(n, 3)`` the best ``n`` pairs' poses, best first (repeated if fewer pairs).
+        contacts: arm -> ``(n, 3)`` their contact estimates in E.
+        score_c_last: mean finite ``S_C`` over them (None if none is finite).
+    """
+
+    poses: dict[str, np.ndarray]
+    contacts: dict[str, np.ndarray]
+    score_c_last: float | None
+
+
+def consistency_check(score_c: np.ndarray, pair_t: np.ndarray, pair_p: np.ndarray, n_carried: int,
+                      carried_contacts: dict[str, np.ndarray], score_c_last: float | None,
+                      delta_c: float) -> Consistency:
+    """Memory dropout's test, and the contact cloud of the previous action.
+
+    Args:
+        score_c: ``(P,)`` ``S_C`` of the scored pairs under the new action.
+        pair_t, pair_p: ``(P,)`` their tool and probe indices; the carried pair ``k`` is
+            the aligned pair ``(k, k)`` with ``k < n_carried``.
+        carried_contacts: arm -> ``(n_carried, 3)`` the carried pairs' contacts in E.
+        score_c_last: the mean ``S_C`` the carried pairs had at the end of the previous action.
+        delta_c: the dropout ratio.
+    """
+    aligned = (pair_t == pair_p) & (pair_t < n_carried)
+    s_aligned = score_c[aligned]
+    order = pair_t[aligned]
+    w = weights_from_scores(s_aligned)
+    cloud = {arm: (carried_contacts[arm][order], w) for arm in ARMS}
+    score_c0 = float(np.mean(s_aligned[np.isfinite(s_aligned)])) if np.isfinite(s_aligned).any() else np.inf
+    dropout = score_c_last is not None and score_c0 > delta_c * max(score_c_last, 1.0)
+    return Consistency(cloud, score_c0, bool(dropout))
+
+
+def carry(ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], n: int) -> Carried:
+    """The ``n`` best pairs by ``score`` (``(P,)``, stable order), unperturbed, for the next action."""
+    order = np.resize(np.argsort(score, kind="stable")[:n], n)
+    finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
+    return Carried(
+        poses={"tool": poses["tool"][ev.pair_t[order]], "probe": poses["probe"][ev.pair_p[order]]},
+        contacts={"tool": ev.contact_E["tool"][ev.pair_t[order]], "probe": ev.contact_E["probe"][ev.pair_p[order]]},
+        score_c_last=float(np.mean(finite)) if len(finite) else None,
+    )
 
 
 class MultiScope:
@@ -249,7 +333,7 @@ class MultiScope:
         sigma = start * (np.array(c.noise_final) / start) ** min(frac, 1.0) * gain
         return sigma * (c.probe_noise_ratio if arm == "probe" else 1.0)
 
-    def _evaluate(self, obs: ActionObservation, poses: dict[str, np.ndarray], clp_idx: dict[str, np.ndarray],
+    def weigh(self, obs: ActionObservation, poses: dict[str, np.ndarray], clp_idx: dict[str, np.ndarray],
                   cpf_steps: int, memory_entries: list[MemoryEntry], error_min: dict[str, float]) -> _Evaluation:
         c = self.config
         n = poses["tool"].shape[0]
@@ -381,97 +465,114 @@ class MultiScope:
                            score_c_last=None, n_actions=0,
                            rng_state=np.random.default_rng(self.config.seed).bit_generator.state)
 
-    def update(self, state: FilterState, obs: ActionObservation) -> tuple[FilterState, ActionEstimate]:
-        """One action of MultiSCOPE (Alg. 3's loop body): the new state and the estimate after it.
+    def propose(self, state: FilterState) -> Proposal:
+        """The first step's population: the carried pairs, then fresh draws from the prior, and their CLPs.
 
-        ``state`` is not changed; the same state and observation give the same result.
+        Each action's first step also scores fresh draws from the prior, so a mode the
+        population lost (or never found) can come back if it fits all the measurements so
+        far; resampling returns the population to ``n_opp``. Draws from the filter's stream.
         """
         c = self.config
         n = c.n_opp
-        n_elite = max(1, int(round(c.elite_fraction * n)))
         n_fresh = max(0, c.n_opp_search - n)
-        self.rng = np.random.default_rng()
-        self.rng.bit_generator.state = state.rng_state
-        a = state.n_actions
-        memory = [entry.copy() for entry in state.memory]
-        t_action = time.perf_counter()
-        self.timers = {}
-        error_min = {arm: np.inf for arm in ARMS}
         poses = state.poses
-        if a == 0 and n_fresh == 0:
+        if state.n_actions == 0 and n_fresh == 0:
             poses = {arm: self.sample_prior(arm, n) for arm in ARMS}
-        # Each action's first step also scores fresh draws from the prior, so a mode
-        # the population lost (or never found) can come back if it fits all the
-        # measurements so far; resampling returns the population to n_opp.
         if n_fresh:
             poses = {arm: np.concatenate([poses[arm], self.sample_prior(arm, n_fresh)]) for arm in ARMS}
-        initial = {arm: p.copy() for arm, p in poses.items()} if a == 0 else state.initial_poses
-        carried = min(len(state.poses["tool"]), n)
+        initial = {arm: p.copy() for arm, p in poses.items()} if state.n_actions == 0 else state.initial_poses
         clp_idx = {arm: cpf.initial_clps(self.objects[arm].geometry, len(poses[arm]), c, self.rng) for arm in ARMS}
+        return Proposal(poses, clp_idx, initial, min(len(state.poses["tool"]), n))
+
+    def update(self, state: FilterState, obs: ActionObservation) -> tuple[FilterState, ActionEstimate]:
+        """One action of MultiSCOPE (Alg. 3's loop body): the new state and the estimate after it.
+
+        The stages, each a method or function of its own: :meth:`propose`, then per SCOPE
+        step :meth:`weigh`, on the first step :func:`consistency_check` (memory dropout),
+        and :meth:`resample`; after the last step :meth:`estimate`, :func:`carry` and,
+        when configured, :meth:`refine_estimate`. ``state`` is not changed; the same state
+        and observation give the same result.
+        """
+        c = self.config
+        n_elite = max(1, int(round(c.elite_fraction * c.n_opp)))
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state.rng_state
+        self.timers = {}
+        t_action = time.perf_counter()
+        memory = [entry.copy() for entry in state.memory]
+        error_min = {arm: np.inf for arm in ARMS}
+        proposal = self.propose(state)
+        poses, clp_idx = proposal.poses, proposal.clp_idx
         gain, dropped = 1.0, False
         for i in range(c.scope_steps):
-            ev = self._evaluate(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
+            ev = self.weigh(obs, poses, clp_idx, c.cpf_steps_first if i == 0 else c.cpf_steps, memory, error_min)
             t0 = time.perf_counter()
-            if i == 0:
-                score = ev.score_c
-                aligned = (ev.pair_t == ev.pair_p) & (ev.pair_t < carried)  # the pairs carried in
-                if a > 0 and state.carried_contacts is not None:
-                    s_aligned = ev.score_c[aligned]
-                    order = ev.pair_t[aligned]
-                    w = _weights(s_aligned)
-                    memory[-1].cloud = {arm: (state.carried_contacts[arm][order], w) for arm in ARMS}
-                    score_c0 = float(np.mean(s_aligned[np.isfinite(s_aligned)])) if np.isfinite(s_aligned).any() else np.inf
-                    if state.score_c_last is not None and score_c0 > c.delta_c * max(state.score_c_last, 1.0):
-                        memory[-1].active = False
-                        gain, dropped = c.dropout_noise_gain, True
-            else:
-                score = ev.score_opp
+            score = ev.score_c if i == 0 else ev.score_opp
+            if i == 0 and state.n_actions > 0 and state.carried_contacts is not None:
+                check = consistency_check(ev.score_c, ev.pair_t, ev.pair_p, proposal.n_carried,
+                                          state.carried_contacts, state.score_c_last, c.delta_c)
+                memory[-1].cloud = check.cloud
+                if check.dropout:
+                    memory[-1].active = False
+                    gain, dropped = c.dropout_noise_gain, True
             if i + 1 < c.scope_steps:
-                poses, clp_idx = self._resample(ev, score, poses, n, n_elite, a, i, gain)
+                poses, clp_idx = self.resample(ev, score, poses, c.n_opp, n_elite, state.n_actions, i, gain)
             self._timed("resample_noise", t0)
         # Last step: the estimate, and the top pairs carried to the next action unperturbed.
-        estimate = self._estimate(ev, score, poses, obs, time.perf_counter() - t_action, dropped)
+        estimate = self.estimate(ev, score, poses, time.perf_counter() - t_action, dropped)
         estimate.action = obs.action
-        order = np.resize(np.argsort(score, kind="stable")[:n], n)
-        finite = ev.score_c[order][np.isfinite(ev.score_c[order])]
-        memory.append(MemoryEntry(action=a, active=True, W_T_E=obs.W_T_E, scales=action_scales(obs, c, self.reach),
+        carried = carry(ev, score, poses, c.n_opp)
+        memory.append(MemoryEntry(action=state.n_actions, active=True, W_T_E=obs.W_T_E,
+                                  scales=action_scales(obs, c, self.reach),
                                   lines={arm: L.line_of_action(obs.wrench[arm]) for arm in ARMS}, observation=obs))
-        carried_poses = {"tool": poses["tool"][ev.pair_t[order]], "probe": poses["probe"][ev.pair_p[order]]}
+        carried_poses = carried.poses
         if c.refine:
-            t0 = time.perf_counter()
-            best = self._refine([m.observation for m in memory], self._modes(ev, score, poses, c.refine_modes),
-                                previous=state.refined)
-            # With stated sensor noise, a refinement that still leaves a poke unexplained (beyond
-            # refine_accept_residual sigma) measured a worse guess than the filter's own weighted
-            # mean, so it is kept only when it fits every poke. Without a stated noise the
-            # residuals are in units of the model's own floors, and the refinement is kept.
-            noisy = any(m.observation.sensor_sigma for m in memory)
-            if best is not None:
-                accepted = not noisy or best.max_residual <= c.refine_accept_residual
-                centre = best.poses if accepted else estimate.poses
-                estimate.covariance = {arm: mixture_covariance(self.refinements, arm, centre[arm]) for arm in ARMS}
-            if best is not None and accepted:
-                estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
-                estimate.refined = True
-                # The refined pair joins the carried population in place of the worst.
-                for arm in ARMS:
-                    carried_poses[arm] = carried_poses[arm].copy()
-                    carried_poses[arm][-1] = best.poses[arm]
-            self._timed("refine", t0)
-            estimate.stage_s = dict(self.timers)
-            estimate.runtime_s = time.perf_counter() - t_action
+            carried_poses = self.refine_estimate(estimate, carried.poses, memory, ev, score, poses, state.refined,
+                                                 t_action)
         new_state = FilterState(
             poses=carried_poses,
             memory=memory,
-            carried_contacts={"tool": ev.contact_E["tool"][ev.pair_t[order]],
-                              "probe": ev.contact_E["probe"][ev.pair_p[order]]},
-            score_c_last=float(np.mean(finite)) if len(finite) else None,
-            n_actions=a + 1,
+            carried_contacts=carried.contacts,
+            score_c_last=carried.score_c_last,
+            n_actions=state.n_actions + 1,
             rng_state=self.rng.bit_generator.state,
-            initial_poses=initial,
+            initial_poses=proposal.initial,
             refined=None if not estimate.refined else {arm: estimate.poses[arm].copy() for arm in ARMS},
         )
         return new_state, estimate
+
+    def refine_estimate(self, estimate: ActionEstimate, carried_poses: dict[str, np.ndarray],
+                        memory: list[MemoryEntry], ev: _Evaluation, score: np.ndarray,
+                        poses: dict[str, np.ndarray], previous: dict[str, np.ndarray] | None,
+                        t_action: float) -> dict[str, np.ndarray]:
+        """The joint refinement over every poke so far: sets ``estimate``'s covariance (and poses when kept).
+
+        Returns the carried poses, with the refined pair in place of the worst when it is kept.
+        With stated sensor noise, a refinement that still leaves a poke unexplained (beyond
+        ``refine_accept_residual`` sigma) measured a worse guess than the filter's own weighted
+        mean, so it is kept only when it fits every poke. Without a stated noise the residuals
+        are in units of the model's own floors, and the refinement is kept.
+        """
+        c = self.config
+        t0 = time.perf_counter()
+        best = self._refine([m.observation for m in memory], self._modes(ev, score, poses, c.refine_modes),
+                            previous=previous)
+        noisy = any(m.observation.sensor_sigma for m in memory)
+        if best is not None:
+            accepted = not noisy or best.max_residual <= c.refine_accept_residual
+            centre = best.poses if accepted else estimate.poses
+            estimate.covariance = {arm: mixture_covariance(self.refinements, arm, centre[arm]) for arm in ARMS}
+        if best is not None and accepted:
+            estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
+            estimate.refined = True
+            # The refined pair joins the carried population in place of the worst.
+            for arm in ARMS:
+                carried_poses[arm] = carried_poses[arm].copy()
+                carried_poses[arm][-1] = best.poses[arm]
+        self._timed("refine", t0)
+        estimate.stage_s = dict(self.timers)
+        estimate.runtime_s = time.perf_counter() - t_action
+        return carried_poses
 
     def run(self, observations: list[ActionObservation],
             on_action: Callable[[int, ActionEstimate], None] | None = None) -> list[ActionEstimate]:
@@ -580,16 +681,14 @@ class MultiScope:
             starts.append(start)
         return starts
 
-    def _resample(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], n: int, n_elite: int,
-                  action: int, step: int, gain: float):
-        order = np.argsort(score, kind="stable")
-        elite = order[:n_elite]
-        weights = _weights(score)
-        drawn = systematic_resample(weights, self.rng)
-        drawn = drawn[self.rng.permutation(len(drawn))][: n - n_elite]
-        if len(drawn) < n - n_elite:
-            drawn = np.resize(drawn, n - n_elite)
-        chosen = np.concatenate([elite, drawn])
+    def resample(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], n: int, n_elite: int,
+                 action: int, step: int, gain: float) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """The next step's ``n`` pairs: the ``n_elite`` best unchanged, the rest drawn by weight and perturbed.
+
+        Returns arm -> ``(n, 3)`` poses and arm -> the CLPs each inherits from its parent.
+        The perturbation is the noise model (:meth:`_sigma`, widened by ``gain``).
+        """
+        chosen = elite_resample(score, n, n_elite, self.rng)
         new_poses, new_idx = {}, {}
         for arm, parents in (("tool", ev.pair_t[chosen]), ("probe", ev.pair_p[chosen])):
             p = poses[arm][parents]
@@ -598,9 +697,15 @@ class MultiScope:
             new_idx[arm] = ev.states[arm].idx[parents]
         return new_poses, new_idx
 
-    def _estimate(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], obs: ActionObservation,
-                  runtime: float, dropped: bool) -> ActionEstimate:
-        w = _weights(score)
+    def estimate(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], runtime: float,
+                 dropped: bool) -> ActionEstimate:
+        """The estimate from the scored pairs: weights ``exp(-score)``, pairs below 1e-6 of the best dropped.
+
+        Each object's pose is the weighted mean of its pairs' poses (or the best pair's, with
+        ``estimate: best``), ``spread`` the weighted standard deviation, and the contact the
+        weighted mean of the pairs' contact estimates.
+        """
+        w = weights_from_scores(score)
         keep = w > 1e-6 * w.max()
         w = w[keep] / w[keep].sum()
         particles = {"tool": poses["tool"][ev.pair_t[keep]], "probe": poses["probe"][ev.pair_p[keep]]}
@@ -633,12 +738,3 @@ def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray) 
         d = r.poses[arm] - centre
         out = out + wk * (r.covariance_of(arm) + np.outer(d, d))
     return out
-
-
-def _weights(score: np.ndarray) -> np.ndarray:
-    """Normalised ``exp(-S)`` (stable: shifted by the minimum); all-infinite -> uniform."""
-    finite = np.isfinite(score)
-    if not finite.any():
-        return np.full(len(score), 1.0 / len(score))
-    w = np.where(finite, np.exp(-(score - score[finite].min())), 0.0)
-    return w / w.sum()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["log_normalize", "systematic_resample"]
+__all__ = ["elite_resample", "log_normalize", "systematic_resample", "weights_from_scores"]
 
 
 def log_normalize(log_w: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -82,3 +82,32 @@ def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.nda
     positions = (rng.random() + np.arange(n)) / n
     idx = np.searchsorted(cdf, positions, side="right")
     return np.minimum(idx, last).astype(np.int64)
+
+
+def weights_from_scores(score: np.ndarray) -> np.ndarray:
+    """Normalised ``exp(-S)`` of ``(N,)`` scores (stable: shifted by the least finite one).
+
+    An infinite score has weight 0; when every score is infinite the weights are uniform.
+    """
+    finite = np.isfinite(score)
+    if not finite.any():
+        return np.full(len(score), 1.0 / len(score))
+    w = np.where(finite, np.exp(-(score - score[finite].min())), 0.0)
+    return w / w.sum()
+
+
+def elite_resample(score: np.ndarray, n: int, n_elite: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n,)`` indices into ``score`` ``(N,)``: the ``n_elite`` best first, then ``n - n_elite`` drawn by weight.
+
+    The elites are the lowest scores in stable order (SCOPE's "preventing divergence").
+    The rest are a random subset of a systematic resample of :func:`weights_from_scores`
+    (all ``N`` draws shuffled, the first ``n - n_elite`` kept, repeated cyclically when
+    ``N < n - n_elite``). Draws from ``rng``: one uniform, then one permutation.
+    """
+    order = np.argsort(score, kind="stable")
+    elite = order[:n_elite]
+    drawn = systematic_resample(weights_from_scores(score), rng)
+    drawn = drawn[rng.permutation(len(drawn))][: n - n_elite]
+    if len(drawn) < n - n_elite:
+        drawn = np.resize(drawn, n - n_elite)
+    return np.concatenate([elite, drawn])
