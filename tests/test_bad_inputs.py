@@ -308,6 +308,8 @@ def test_trial_flags_are_validated_before_any_work(tmp_path, capsys, flags, need
     ("scope_steps: 1000000000\n", ["scope_steps = 1000000000", "<= 1000"]),
     ("losses: {memory: 'no'}\n", ["losses.memory = 'no'", "true or false"]),
     ("losses: {penetration: false, contact: false, force: false, wrench: false, memory: false}\n", ["every loss is off"]),
+    ("clp_stay_fraction: 0.7\nclp_neighbour_fraction: 0.5\n", ["clp_stay_fraction + clp_neighbour_fraction", "more than 1"]),
+    ("n_face: 12\nmax_clp: 10\n", ["n_face = 12", "more than max_clp = 10"]),
     ("losses: ''\n", ["losses ''", "letters"]),
     ("memory_mode: lines2\n", ["memory_mode = 'lines2'", "'cloud', 'lines' or 'both'"]),
     ("n_op: 40\n", ["unknown option n_op", "did you mean n_opp"]),
@@ -346,6 +348,8 @@ OUT_OF_RANGE = {
     "losses": {"wrench": "yes"}, "min_contact_force": -0.1, "refine": "yes", "refine_modes": 0,
     "refine_line_sigma": 0.0, "refine_surface_sigma": 1.0, "refine_angle_sigma_deg": 0.0, "refine_robust_scale": 0.0,
     "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_prior_starts": -1, "refine_accept_residual": 0.0, "refine_model": "likelihood",
+    "clp_stay_fraction": 1.0, "clp_neighbour_fraction": -0.1, "max_clp": 0, "grasp_finger_grid": 0.0,
+    "grasp_pad_grid": 0.5,
 }
 
 

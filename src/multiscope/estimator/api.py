@@ -62,7 +62,8 @@ def fit_report(estimates: list[ActionEstimate]) -> dict:
 def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConfig, prior: PoseBox) -> ObjectSetup:
     """The estimator's view of one held object, with the finger geometry at ``gripper_width`` (m)."""
     geometry = ObjectGeometry.from_model(model, config.clp_motion_radius)
-    return ObjectSetup(geometry=geometry, prior=prior, grasp=GraspRule(model.sdf, gripper_width))
+    grasp = GraspRule(model.sdf, gripper_width, finger_grid=config.grasp_finger_grid, pad_grid=config.grasp_pad_grid)
+    return ObjectSetup(geometry=geometry, prior=prior, grasp=grasp)
 
 
 def estimate_episode(episode: Episode, models: dict[str, ObjectModel], config: EstimatorConfig | None = None,

@@ -128,7 +128,7 @@ class EstimatorConfig:
     scope_steps: Steps = 20  # SCOPE steps per action (N_os), as in SCOPE
     cpf_steps_first: Steps = 6  # CPFGrasp steps at the first SCOPE step of an action
     cpf_steps: Steps = 2  # warm-started CPFGrasp steps at later SCOPE steps
-    n_face: _integer(ge=1, le=96) = 3  # CLP seeds per segmented face (N_face), of at most 96 CLPs
+    n_face: _integer(ge=1, le=96) = 3  # CLP seeds per segmented face (N_face), of at most max_clp CLPs
     clp_init: Literal["faces", "random"] = "faces"  # "faces" (Alg. 1) or "random" (the Fig. 11 ablation)
     n_random_clp: Count = 60  # CLPs per OPP when clp_init == "random"
     clp_motion_radius: _number(gt=0, le=0.1) = 0.004  # m, the CLP motion model's neighbourhood
@@ -189,6 +189,16 @@ class EstimatorConfig:
     refine_accept_residual: Positive = 5.0  # keep the filter's estimate when the best refinement leaves one beyond this
     refine_restarts: _integer(ge=1, le=100) = 9  # starts per object, turned about its contact over the prior
     refine_prior_starts: _integer(ge=0, le=100) = 4  # extra starts drawn from the prior box (a short budget each)
+
+    # --- model constants: CLP motion, CLP seeds, the grasp rule's point grids ---
+    # CPFGrasp's motion model: a resampled CLP stays (clp_stay_fraction), moves to a surface
+    # neighbour within clp_motion_radius (clp_neighbour_fraction), or else jumps to a random
+    # point of its own face; the two add up to at most 1.
+    clp_stay_fraction: Fraction = 0.4
+    clp_neighbour_fraction: Fraction = 0.4
+    max_clp: _integer(ge=1, le=MAX_PARTICLES) = 96  # CLP seeds per OPP at most (then a random subset of faces each)
+    grasp_finger_grid: _number(ge=0.0005, le=0.02) = 0.003  # m, spacing of the finger and palm points of the grasp rule
+    grasp_pad_grid: _number(ge=0.0005, le=0.02) = 0.002  # m, spacing of the pad points of the grasp rule
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -300,6 +310,13 @@ def _check_relations(config: EstimatorConfig, where: str) -> None:
         if last > first:
             raise ConfigError(f"{where}: noise_final[{i}] = {last!r} is larger than noise_initial[{i}] = {first!r}: "
                               "the noise shrinks over an action, from noise_initial to noise_final")
+    if config.clp_stay_fraction + config.clp_neighbour_fraction > 1.0:
+        raise ConfigError(f"{where}: clp_stay_fraction + clp_neighbour_fraction = "
+                          f"{config.clp_stay_fraction!r} + {config.clp_neighbour_fraction!r} is more than 1 "
+                          "(they are the motion model's probabilities to stay and to move to a neighbour)")
+    if config.n_face > config.max_clp:
+        raise ConfigError(f"{where}: n_face = {config.n_face!r} is more than max_clp = {config.max_clp!r}: "
+                          "each OPP seeds at most max_clp CLPs, n_face on every face it seeds")
     n_elite = max(1, int(round(config.elite_fraction * config.n_opp)))
     if n_elite >= config.n_opp:
         raise ConfigError(f"{where}: elite_fraction = {config.elite_fraction!r} keeps all {config.n_opp} particles "

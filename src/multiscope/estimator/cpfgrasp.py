@@ -47,12 +47,14 @@ class ClpState:
 
 
 def initial_clps(geometry: ObjectGeometry, n_opp: int, config: EstimatorConfig, rng: np.random.Generator,
-                 max_clp: int = 96) -> np.ndarray:
+                 max_clp: int | None = None) -> np.ndarray:
     """CLP seeds ``(n_opp, C)``: ``n_face`` per segmented face, or uniformly at random.
 
-    With more faces than ``max_clp / n_face``, each OPP gets a random subset of the
-    faces (a different one per OPP), so every face is still seeded somewhere.
+    With more faces than ``max_clp / n_face`` (``max_clp`` defaults to ``config.max_clp``),
+    each OPP gets a random subset of the faces (a different one per OPP), so every face
+    is still seeded somewhere.
     """
+    max_clp = config.max_clp if max_clp is None else max_clp
     if config.clp_init == "random":
         count = min(config.n_random_clp, len(geometry.points_O))
         return rng.integers(0, len(geometry.points_O), size=(n_opp, count))
@@ -124,9 +126,10 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
     """Run ``steps`` CPFGrasp iterations for all OPPs at once.
 
     Each iteration weights the CLPs by the measurement model, resamples each OPP's
-    CLPs systematically, and applies the motion model: a CLP stays (40%), moves to
-    a random surface neighbour within ``clp_motion_radius`` (40%), or jumps to a
-    random point of its own face (20%), so a face is explored end to end in a
+    CLPs systematically, and applies the motion model: a CLP stays
+    (``clp_stay_fraction``, 40 %), moves to a random surface neighbour within
+    ``clp_motion_radius`` (``clp_neighbour_fraction``, 40 %), or jumps to a random
+    point of its own face (the rest), so a face is explored end to end in a
     few steps while the best CLPs are refined in place. The state returned is
     the last weighting, not resampled.
 
@@ -138,6 +141,7 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
         whitening: ``(6, 6)`` ``Sigma_m^{-1/2}``.
     """
     state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config, friction_sigma)
+    stay, stay_or_near = config.clp_stay_fraction, config.clp_stay_fraction + config.clp_neighbour_fraction
     for _ in range(steps - 1):
         cols = resample_rows(state.scores, rng)
         idx = np.take_along_axis(state.idx, cols, axis=1)
@@ -145,7 +149,7 @@ def cpfgrasp(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrenc
         k = geometry.neighbors.shape[1]
         near = geometry.neighbors[idx, rng.integers(0, k, size=idx.shape)]
         jump = geometry.random_on_same_face(idx, rng)
-        idx = np.where(u < 0.4, idx, np.where(u < 0.8, near, jump))
+        idx = np.where(u < stay, idx, np.where(u < stay_or_near, near, jump))
         state = score_clps(geometry, E_T_O, idx, wrench_E, whitening, config, friction_sigma)
     return state
 

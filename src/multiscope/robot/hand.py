@@ -138,22 +138,28 @@ class GraspRule:
     Args:
         sdf: the object's signed distance in O (negative inside).
         width: the gripper opening (m).
+        tolerance: m a finger or palm point may sit inside the object.
+        min_pad_coverage: the fraction of the pads' footprint the object must cover.
+        finger_grid, pad_grid: m, spacings of the finger/palm and the pad points.
     """
 
     def __init__(self, sdf, width: float, *, tolerance: float = FINGER_TOLERANCE,
-                 min_pad_coverage: float = MIN_PAD_COVERAGE):
+                 min_pad_coverage: float = MIN_PAD_COVERAGE, finger_grid: float = FINGER_GRID,
+                 pad_grid: float = PAD_GRID):
         self.sdf = sdf
         self.width = float(width)
         self.tolerance = float(tolerance)
         self.min_pad_coverage = float(min_pad_coverage)
+        self.finger_grid = float(finger_grid)
+        self.pad_grid = float(pad_grid)
 
     @cached_property
     def finger_points_E(self) -> np.ndarray:
-        return contact_points_E(self.width)
+        return contact_points_E(self.width, self.finger_grid)
 
     @cached_property
     def pad_points_E(self) -> np.ndarray:
-        return pad_points_E()
+        return pad_points_E(self.pad_grid)
 
     def _inside(self, E_T_O: np.ndarray, points_E: np.ndarray) -> np.ndarray:
         n = E_T_O.shape[0]
