@@ -139,12 +139,13 @@ def main() -> None:
     problems = make_problems(n, rng)
     input_bytes = sum(np.asarray(a).nbytes for a in problems)
     for backend in backends:
+        workers = cpus if backend == "numba" else 1
         tracemalloc.start()
-        solve_contact_wrench(*problems, workers=cpus, backend=backend)
+        solve_contact_wrench(*problems, workers=workers, backend=backend)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         print(
-            f"peak memory, batched {backend} N = {n:,d}, workers = {cpus}: {peak / 2**20:.1f} MiB allocated "
+            f"peak memory, batched {backend} N = {n:,d}, workers = {workers}: {peak / 2**20:.1f} MiB allocated "
             f"(of which outputs {n * (N_FC + 3 + 6 + 1) * 8 / 2**20:.1f} MiB; inputs, {input_bytes / 2**20:.1f} MiB, not counted)"
         )
 

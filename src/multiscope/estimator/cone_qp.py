@@ -35,7 +35,7 @@ objective values, because it goes into an exponential.
 Two backends run the same algorithm. The fast path is a compiled numba kernel,
 one problem at a time (~4-5 million problems/s per thread, GIL-free, run on
 Python threads). The reference is the same algorithm plainly vectorised with
-numpy (:func:`_solve_reference`, ~0.4 million/s), short enough to check against
+numpy (:func:`_solve_reference`, ~0.5 million/s), short enough to check against
 the derivation above; the tests hold both to ``scipy.optimize.nnls`` and to
 each other. ``benchmarks/qp_throughput.py`` measures both against
 ``scipy.optimize.nnls`` and cvxpy one problem at a time.

@@ -18,6 +18,14 @@ delta_c * S_C-1``) is dropped from the contact cloud and the noise widened
 (memory dropout). The lines of action measured in earlier actions are
 measurements, not estimates, so dropout never removes them.
 
+:meth:`MultiScope.update` runs these as stages, each a function or method that can
+be called and tested alone: :meth:`~MultiScope.propose` (the carried pairs and fresh
+prior draws), :meth:`~MultiScope.weigh` (CPFGrasp and the pair losses),
+:func:`consistency_check` (the contact cloud and memory dropout),
+:meth:`~MultiScope.resample` (elites kept, the rest drawn and perturbed),
+:meth:`~MultiScope.estimate`, :func:`carry` (the top pairs for the next action) and
+:meth:`~MultiScope.refine_estimate` (the joint refinement and its covariance).
+
 The estimator reads observations only (an :class:`~multiscope.episode.Episode`)
 and never imports the simulator.
 """
