@@ -13,13 +13,14 @@ from typing import Callable
 
 import numpy as np
 
+from multiscope.arms import ARMS
 from multiscope.episode import Episode
 from multiscope.errors import EpisodeError
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.credible import Tolerance, belief_covariance, more_pokes_needed, region_90
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.inputs import check_estimation_inputs
-from multiscope.estimator.multiscope import ARMS, ActionEstimate, MultiScope, ObjectSetup
+from multiscope.estimator.multiscope import ActionEstimate, MultiScope, ObjectSetup
 from multiscope.estimator.observations import observations_from_episode
 from multiscope.models.object_model import ObjectModel
 from multiscope.prior import DEFAULT_PRIOR, PoseBox
@@ -67,7 +68,8 @@ def object_setup(model: ObjectModel, gripper_width: float, config: EstimatorConf
     grasp rule is the mount's (:class:`multiscope.robot.mount.MountRule`).
     """
     geometry = ObjectGeometry.from_model(model, config.clp_motion_radius)
-    rule = GraspRule(model.sdf, gripper_width) if mount is None else MountRule(model.sdf, mount)
+    rule = (GraspRule(model.sdf, gripper_width, finger_grid=config.grasp_finger_grid, pad_grid=config.grasp_pad_grid)
+            if mount is None else MountRule(model.sdf, mount))
     return ObjectSetup(geometry=geometry, prior=prior, grasp=rule)
 
 

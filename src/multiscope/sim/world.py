@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from multiscope.arms import ARMS
 from multiscope.sim._pybullet import connect_direct, p
 import pybullet_data
 from scipy.spatial.transform import Rotation
@@ -36,7 +37,6 @@ from multiscope.robot.hand import grasp_rule
 from multiscope.sim.shapes import pybullet_mesh
 from multiscope.transforms import invert, pose2d_to_matrix
 
-ARMS = ("tool", "probe")
 PANDA_URDF = "franka_panda/panda.urdf"
 HAND_LINK = 8  # panda_hand in pybullet_data's panda.urdf
 N_ARM_JOINTS = 7
@@ -291,12 +291,3 @@ class SimWorld:
                 if c[8] < closest:
                     closest, what = float(c[8]), label
         return closest, what
-
-    def objects_collide(self) -> bool:
-        """Whether PyBullet reports any contact between the two objects (should stay False)."""
-        if not ("tool" in self.held and "probe" in self.held):
-            return False
-        p.performCollisionDetection(physicsClientId=self.client)
-        return bool(
-            p.getContactPoints(self.held["tool"].body, self.held["probe"].body, physicsClientId=self.client)
-        )
