@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from multiscope import files
+from multiscope.arms import ARMS
 from multiscope.cli.args import positive_float, positive_int, seed
 from multiscope.errors import ConfigError, OutputError
 
-from multiscope.arms import ARMS
 BAG_FORMATS = ("ros1", "ros2", "ros2-mcap")
 _LENGTH = {"": 1.0, "m": 1.0, "cm": 0.01, "mm": 0.001}
 _ANGLE = {"": 1.0, "rad": 1.0, "deg": np.pi / 180.0}
