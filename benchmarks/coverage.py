@@ -1,0 +1,80 @@
+"""How often the truth lies inside the reported 90 % region, pooled over finished trials.
+
+    python benchmarks/coverage.py docs/results/table3-honest docs/results/noise-honest [--noise 0.05]
+
+Reads each folder's ``trials.json`` (a reproduction) or ``trials/*.json`` (a
+benchmark's records), keeps the trials at ``--noise`` (default: all), and prints
+per object the share of steps whose truth lies inside the 90 % credible region
+(``steps[i].<arm>.in_90``; calibrated: about 90 %), with a 95 % binomial interval,
+the median NEES (calibrated: 2.37, the chi-square median with 3 degrees of
+freedom), and the per-axis coverage of the 90 % marginal intervals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binomtest
+
+from multiscope.arms import ARMS
+from multiscope.estimator.credible import CHI2_90
+from multiscope.transforms import wrap_angle
+
+
+def _records(folder: Path) -> list[dict]:
+    if (folder / "trials.json").exists():
+        data = json.loads((folder / "trials.json").read_text())
+        records = data if isinstance(data, list) else data.get("trials", [])
+    else:
+        records = [json.loads(p.read_text()) for p in sorted((folder / "trials").glob("*.json"))]
+    return [r.get("record", r) for r in records if "steps" in r.get("record", r)]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("folders", nargs="+", type=Path)
+    p.add_argument("--noise", type=float, help="only trials at this noise level (e.g. 0.05)")
+    args = p.parse_args()
+    records, seen = [], set()
+    for folder in args.folders:
+        for r in _records(folder):
+            key = (r["tool"], r["seed"], r["noise"], r.get("aim"), r.get("offsets"), r.get("losses"),
+                   tuple(r.get("actions", [])))
+            if key in seen or (args.noise is not None and abs(r["noise"] - args.noise) > 1e-9):
+                continue  # the same trial in two reports counts once
+            seen.add(key)
+            records.append(r)
+    tools = ", ".join(sorted({r["tool"] for r in records}))
+    noises = ", ".join(sorted({f"{100 * r['noise']:g} %" for r in records}))
+    print(f"{len(records)} trials ({tools}; noise {noises})")
+    for arm in ARMS:
+        steps = [s[arm] for r in records for s in r["steps"] if s[arm].get("in_90") is not None]
+        inside = sum(bool(s["in_90"]) for s in steps)
+        ci = binomtest(inside, len(steps)).proportion_ci(0.95) if steps else None
+        axes = []
+        for k in range(3):
+            half = [np.sqrt(CHI2_90[1] * np.asarray(s["covariance"])[k, k]) for s in steps]
+            err = [abs(wrap_angle(s["estimate"][k] - t) if k == 2 else s["estimate"][k] - t)
+                   for s, t in zip(steps, _truths(records, arm, k))]
+            axes.append(np.mean(np.asarray(err) <= np.asarray(half)))
+        print(f"{arm:5s}: truth inside the 90 % region in {inside} of {len(steps)} steps "
+              f"({100 * inside / len(steps):.0f} %, 95 % interval {100 * ci.low:.0f}-{100 * ci.high:.0f} %); "
+              f"median NEES {np.median([s['nees'] for s in steps]):.2f} (2.37 when calibrated); per axis "
+              f"x {100 * axes[0]:.0f} %, z {100 * axes[1]:.0f} %, theta {100 * axes[2]:.0f} %")
+
+
+def _truths(records: list[dict], arm: str, k: int) -> list[float]:
+    """The true value of axis ``k`` for every step counted, in the same order as the steps."""
+    out = []
+    for r in records:
+        for s in r["steps"]:
+            if s[arm].get("in_90") is not None:
+                out.append(r["truth"][arm][k])
+    return out
+
+
+if __name__ == "__main__":
+    main()
