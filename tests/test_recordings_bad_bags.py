@@ -9,33 +9,15 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from multiscope.cli import main  # noqa: E402
 from multiscope.episode import ObjectRef  # noqa: E402
 from multiscope.recordings.robot_file import write_robot_file  # noqa: E402
 from multiscope.recordings.writer import TopicData, write_bag  # noqa: E402
 from multiscope.robot.config import load_robot_config  # noqa: E402
 from multiscope.sim.recording import PROBE_EE_T_SENSOR, T0_NS, TOPICS, simulated_robot_file  # noqa: E402
+from test_bad_inputs import assert_user_error, run  # noqa: E402
 
 N = 1500
 WRENCH = {"tool": np.array([0.0, 0.0, 3.0, 0.0, 0.1, 0.0]), "probe": np.array([0.0, 0.0, -3.0, 0.0, -0.1, 0.0])}
-
-
-def run(capsys, *argv):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_user_error(result, *needles):
-    code, out, err = result
-    assert code == 2, (code, out[-300:], err)
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert str(needle) in err, (needle, err)
-    return err
 
 
 def topics(defect: str | None = None) -> list[TopicData]:
