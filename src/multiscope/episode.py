@@ -95,6 +95,10 @@ class ObjectRef:
     scale: float = 1.0
 
 
+#: Parsed robot descriptions, by their JSON text (the few a process sees).
+_ROBOT_CONFIGS: dict[str, object] = {}
+
+
 @dataclass
 class Episode:
     """Observations of one MultiSCOPE run.
@@ -131,11 +135,17 @@ class Episode:
             return None
         return np.asarray(self.commanded[action]["push_W"], dtype=float)
 
-    def robot_config(self):
-        """The :class:`multiscope.robot.config.RobotConfig` this episode was recorded with."""
+    def robot_config(self, source: str = "episode.robot"):
+        """The :class:`multiscope.robot.config.RobotConfig` this episode was recorded with (parsed once per
+        description: an online estimate asks for it at every poke; ``source`` names it in an error)."""
         from multiscope.robot.config import RobotConfig
 
-        return RobotConfig.from_dict(self.robot, source="episode.robot")
+        key = json.dumps(self.robot, sort_keys=True, default=str)
+        if key not in _ROBOT_CONFIGS:
+            if len(_ROBOT_CONFIGS) >= 8:
+                _ROBOT_CONFIGS.pop(next(iter(_ROBOT_CONFIGS)))
+            _ROBOT_CONFIGS[key] = RobotConfig.from_dict(self.robot, source=source)
+        return _ROBOT_CONFIGS[key]
 
 
 @dataclass

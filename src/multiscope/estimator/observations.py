@@ -20,7 +20,7 @@ from multiscope.arms import ARMS
 from multiscope.episode import Episode
 from multiscope.errors import ConfigError, EpisodeError
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.robot.config import RobotConfig, robot_from_episode_dict
+from multiscope.robot.config import RobotConfig
 
 #: A contact's force must exceed this many standard deviations of the force noise.
 CONTACT_SIGMAS = 5.0
@@ -87,7 +87,7 @@ def observations_from_episode(episode: Episode, config: EstimatorConfig, robot: 
         ConfigError: ``actions`` is empty or holds an index outside the episode (the
             message counts actions from 1, as ``--use-actions`` does, and names ``source``).
     """
-    robot = robot or robot_from_episode_dict(episode.robot, source=source)
+    robot = robot or episode.robot_config(source=source)
     chosen = list(range(episode.n_actions)) if actions is None else list(actions)
     n = episode.n_actions
     if not chosen:
