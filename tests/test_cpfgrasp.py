@@ -3,7 +3,8 @@
 import numpy as np
 
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.estimator.cpfgrasp import cpfgrasp, initial_clps, resample_rows
+from multiscope.estimator.cpfgrasp import cpfgrasp, initial_clps
+from multiscope.estimator.resampling import resample_rows
 from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.observations import default_whitening
 from multiscope.transforms import pose2d_to_matrix, rotate_vectors, transform_points

@@ -20,7 +20,7 @@ import numpy as np
 from multiscope.estimator.cone_qp import friction_cone_generators, solve_contact_wrench
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
-from multiscope.estimator.resampling import log_normalize
+from multiscope.estimator.resampling import log_normalize, resample_rows
 from multiscope.transforms import rotate_vectors, transform_points
 
 
@@ -65,21 +65,6 @@ def initial_clps(geometry: ObjectGeometry, n_opp: int, config: EstimatorConfig, 
     else:
         chosen = np.argsort(rng.random((n_opp, len(faces))), axis=1)[:, :n_faces_per_opp]
     return geometry.random_in_faces(np.repeat(chosen, config.n_face, axis=1), rng)  # (n, C)
-
-
-def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Systematic resampling of every row of ``weights`` ``(n, C)`` at once -> column indices ``(n, C)``.
-
-    Rows must sum to 1. One uniform offset per row; the rows are laid end to end
-    (row ``k`` occupies ``[k, k+1)``) so a single ``searchsorted`` serves them all.
-    """
-    n, c = weights.shape
-    cum = np.cumsum(weights, axis=1)
-    cum[:, -1] = 1.0
-    rows = np.arange(n)[:, None]
-    positions = (rng.random((n, 1)) + np.arange(c)) / c
-    flat = np.searchsorted((cum + rows).ravel(), (positions + rows).ravel(), side="right")
-    return np.minimum(flat.reshape(n, c) - rows * c, c - 1)
 
 
 _CONFIGURED = object()

@@ -111,3 +111,18 @@ def elite_resample(score: np.ndarray, n: int, n_elite: int, rng: np.random.Gener
     if len(drawn) < n - n_elite:
         drawn = np.resize(drawn, n - n_elite)
     return np.concatenate([elite, drawn])
+
+
+def resample_rows(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling of every row of ``weights`` ``(n, C)`` at once -> column indices ``(n, C)``.
+
+    Rows must sum to 1. One uniform offset per row; the rows are laid end to end
+    (row ``k`` occupies ``[k, k+1)``) so a single ``searchsorted`` serves them all.
+    """
+    n, c = weights.shape
+    cum = np.cumsum(weights, axis=1)
+    cum[:, -1] = 1.0
+    rows = np.arange(n)[:, None]
+    positions = (rng.random((n, 1)) + np.arange(c)) / c
+    flat = np.searchsorted((cum + rows).ravel(), (positions + rows).ravel(), side="right")
+    return np.minimum(flat.reshape(n, c) - rows * c, c - 1)
