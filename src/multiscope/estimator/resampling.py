@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["elite_resample", "log_normalize", "systematic_resample", "weights_from_scores"]
+__all__ = ["elite_resample", "log_normalize", "resample_rows", "systematic_resample", "weights_from_scores"]
 
 
 def log_normalize(log_w: np.ndarray, axis: int = -1) -> np.ndarray:
