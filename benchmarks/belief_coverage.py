@@ -1,6 +1,6 @@
 """How often the truth lies inside the reported 90 % region, pooled over finished trials.
 
-    python benchmarks/coverage.py docs/results/table3-honest docs/results/noise-honest [--noise 0.05]
+    python benchmarks/belief_coverage.py docs/results/table3-honest docs/results/noise-honest [--noise 0.05]
 
 Reads each folder's ``trials.json`` (a reproduction) or ``trials/*.json`` (a
 benchmark's records), keeps the trials at ``--noise`` (default: all), and prints
