@@ -2,7 +2,8 @@
 
 ``plot_trial`` draws, for each object, the pose error of the particles (grey at
 initialisation, then after each action) in three planes: X-Z, X-theta, Z-theta
-(cm and degrees), with the estimate as a cross and the truth at the origin.
+(cm and degrees), with the estimate as a cross, its reported 90 % region as a
+dashed ellipse (the covariance's marginal in that plane), and the truth at the origin.
 Given the object models, a row per object above shows the object in its E frame
 at the true pose (black) and at the estimate (green), as in Fig. 12.
 """
@@ -23,6 +24,23 @@ PLANE_COLOURS = ("tab:red", "tab:green", "tab:blue")
 def _errors(particles: np.ndarray, truth: np.ndarray) -> np.ndarray:
     err = np.asarray(particles, dtype=float) - truth
     return np.column_stack([err[:, 0] * 100, err[:, 1] * 100, np.rad2deg(err[:, 2])])
+
+
+#: Metres and radians to the picture's cm and degrees, per axis of [x, z, theta].
+_UNITS = np.array([100.0, 100.0, np.rad2deg(1.0)])
+#: The 90 % quantile of chi-square with 2 degrees of freedom: a 2-D marginal's 90 % ellipse.
+_CHI2_2_90 = 4.6052
+
+
+def _region(ax, covariance: np.ndarray, centre: np.ndarray, i: int, j: int) -> None:
+    """The reported belief's 90 % region in the (i, j) plane: the marginal's ellipse about the estimate."""
+    from matplotlib.patches import Ellipse
+
+    block = covariance[np.ix_([i, j], [i, j])] * np.outer(_UNITS[[i, j]], _UNITS[[i, j]])
+    values, vectors = np.linalg.eigh(block)
+    width, height = 2.0 * np.sqrt(_CHI2_2_90 * np.maximum(values, 0.0))
+    angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))
+    ax.add_patch(Ellipse((centre[i], centre[j]), height, width, angle=angle, fill=False, ec="k", lw=0.8, ls="--"))
 
 
 def _silhouette(ax, model, truth: np.ndarray, estimate: np.ndarray | None) -> None:
@@ -89,6 +107,8 @@ def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Pa
                 if summary is not None:
                     est = _errors(np.asarray(summary["estimate"])[None], truth)[0]
                     ax.plot(est[i], est[j], "kx", ms=7, mew=1.5)
+                    if summary.get("covariance") is not None:
+                        _region(ax, np.asarray(summary["covariance"]), est, i, j)
                 ax.set_xlim(-lim_cm, lim_cm)
                 ax.set_ylim(*((-lim_cm, lim_cm) if j < 2 else (-lim_deg, lim_deg)))
                 ax.tick_params(labelsize=6)
@@ -109,7 +129,8 @@ def plot_trial(record: dict, path: str | Path, models: dict | None = None) -> Pa
                  f"{record.get('offsets', 'random')} offsets, aim {record.get('aim', 'truth')}, "
                  f"noise {100 * record['noise']:.0f}%, losses {record['losses']}; "
                  f"{touched} of {len(steps)} pokes touched the tool\n"
-                 f"black: truth, green: estimate; dots: the final particles, x: the estimate", fontsize=10)
+                 f"black: truth, green: estimate; dots: the final particles, x: the estimate, dashed: its 90 % "
+                 f"region (the truth is at the origin)", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.98))
     path = Path(path)
     files.save_figure(fig, path, dpi=110)
