@@ -20,9 +20,11 @@ a D-optimal criterion:
   are nuisance parameters);
 - ``P(touch | t)`` is the share of the belief's samples under which the probe's path
   meets the tool (the robustness of :class:`TargetChooser`);
-- ``novelty(t)`` (:meth:`TargetChooser.novelty`) how new its direction and place are:
-  without it (measured on an unseen spatula, 10 seeds, 3 pokes) the gain alone chose
-  worse pokes than the robust-and-new rule: 0.75 cm against 0.38 cm.
+- ``novelty(t)`` (:meth:`TargetChooser.novelty`) how new its direction and place are.
+
+The candidates are the robust-and-new rule's 16 best; the gain orders them. On an
+unseen spatula (10 seeds, 3 pokes) this ends at 0.64 cm against 0.96 cm for random
+pokes, and the rule alone at 0.38 cm (docs/pokes.md, with why).
 
 Nothing here reads a true pose: only the belief and the models. The log-det is
 unchanged by the choice of units (m against rad), which is why it is the criterion.
@@ -83,7 +85,7 @@ class InformationChooser:
         config: the estimator's configuration (its wrench model).
         rng: seeds the belief samples and the ties.
         noise: the wrench noise the sensor is known to have, as a fraction (0 = the models' floors only).
-        shortlist: candidates scored, the most robust first; samples: belief samples per candidate.
+        shortlist: how many of the robust-and-new rule's best are scored; samples: belief samples per candidate.
     """
 
     def __init__(self, scene, objects: dict, config, rng: np.random.Generator, *, noise: float = 0.0,
@@ -124,22 +126,22 @@ class InformationChooser:
         return float(np.mean(gains))
 
     def candidates(self, beliefs: dict[str, PoseBelief], done: list, limit: int = 6) -> list[PokeTarget]:
-        """The best ``limit`` targets for the next poke by expected gain, best first."""
-        pool = list(self.base.tip_targets)
-        pool += [PokeTarget(t.name, t.point_O, t.push_O, self.base.flank_height, t.tilt)
-                 for t in self.base.flank_targets]
+        """The best ``limit`` targets for the next poke by expected gain, best first.
+
+        The shortlist is the ``shortlist`` best of the robust-and-new rule
+        (:meth:`TargetChooser.candidates`: robust under the belief, new, a flank poke once three
+        tip pokes have landed); the gain then orders it.
+        """
+        pool = self.base.candidates(beliefs, done, limit=self.shortlist)
+        if not pool:
+            return []
         robust = self.base.robustness(pool, beliefs)
-        floor = self.base.min_robustness if (robust >= self.base.min_robustness).any() else 0.0
-        eligible = np.flatnonzero(robust >= floor)
-        order = eligible[np.lexsort((self.rng.random(len(eligible)), -robust[eligible]))]
-        # A spread of the shortlist over the outline: the most robust of each stretch, not one long face.
-        picks = order[np.linspace(0, len(order) - 1, min(self.shortlist, len(order))).astype(int)] if len(order) else order
         L = self._information(beliefs)
         n = max(len(beliefs["tool"].samples), len(beliefs["probe"].samples))
         samples = self.rng.choice(n, size=min(self.n_samples, n), replace=False)
         tried = [d.plan.target for d in done]
-        scores = np.array([robust[i] * self.gain(pool[i], beliefs, L, samples)
-                           * (NOVELTY_FLOOR + self.base.novelty(pool[i], tried)) for i in picks])
+        scores = np.array([robust[i] * self.gain(t, beliefs, L, samples)
+                           * (NOVELTY_FLOOR + self.base.novelty(t, tried)) for i, t in enumerate(pool)])
         best = np.argsort(-scores, kind="stable")
-        self.last_gains = [(pool[picks[i]].name, float(scores[i])) for i in best]
-        return [pool[picks[i]] for i in best[:limit]]
+        self.last_gains = [(pool[i].name, float(scores[i])) for i in best]
+        return [pool[i] for i in best[:limit]]
