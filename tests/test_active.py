@@ -12,6 +12,7 @@ from multiscope.planning.active import EXPECTED_FORCE, InformationChooser, expec
 from multiscope.planning.targets import PokeTarget
 from multiscope.prior import DEFAULT_PRIOR
 from multiscope.robot.config import load_robot_config
+from multiscope.transforms import invert, pose2d_to_matrix
 
 
 @pytest.fixture(scope="module")
@@ -42,9 +43,6 @@ def test_the_expected_wrench_is_the_force_at_the_contact_in_each_arms_frame(setu
         np.testing.assert_allclose(ob.wrench[arm][:3], R.T @ force, atol=1e-12)
         np.testing.assert_allclose(ob.wrench[arm][3:], R.T @ np.cross(c - p, force), atol=1e-12)
     # The contact lies on the tool's surface as the sample places it (a handle side: within a grid cell).
-    E_T_O = np.eye(4)
-    from multiscope.transforms import invert, pose2d_to_matrix
-
     E_T_O = pose2d_to_matrix(tool)
     c_O = invert(E_T_O) @ invert(W_T_Et) @ np.append(c, 1.0)
     assert abs(float(scene.tool.sdf(c_O[None, :3])[0][0])) < 0.001
