@@ -51,29 +51,19 @@ def main() -> None:
     noises = ", ".join(sorted({f"{100 * r['noise']:g} %" for r in records}))
     print(f"{len(records)} trials ({tools}; noise {noises})")
     for arm in ARMS:
-        steps = [s[arm] for r in records for s in r["steps"] if s[arm].get("in_90") is not None]
-        inside = sum(bool(s["in_90"]) for s in steps)
-        ci = binomtest(inside, len(steps)).proportion_ci(0.95) if steps else None
-        axes = []
-        for k in range(3):
-            half = [np.sqrt(CHI2_90[1] * np.asarray(s["covariance"])[k, k]) for s in steps]
-            err = [abs(wrap_angle(s["estimate"][k] - t) if k == 2 else s["estimate"][k] - t)
-                   for s, t in zip(steps, _truths(records, arm, k))]
-            axes.append(np.mean(np.asarray(err) <= np.asarray(half)))
-        print(f"{arm:5s}: truth inside the 90 % region in {inside} of {len(steps)} steps "
-              f"({100 * inside / len(steps):.0f} %, 95 % interval {100 * ci.low:.0f}-{100 * ci.high:.0f} %); "
-              f"median NEES {np.median([s['nees'] for s in steps]):.2f} (2.37 when calibrated); per axis "
+        # Every step that reports a belief, with its trial's truth.
+        pairs = [(s[arm], np.asarray(r["truth"][arm])) for r in records for s in r["steps"]
+                 if s[arm].get("in_90") is not None]
+        inside = sum(bool(step["in_90"]) for step, _ in pairs)
+        ci = binomtest(inside, len(pairs)).proportion_ci(0.95)
+        err = np.array([np.asarray(step["estimate"]) - truth for step, truth in pairs])
+        err[:, 2] = wrap_angle(err[:, 2])
+        half = np.array([np.sqrt(CHI2_90[1] * np.diag(np.asarray(step["covariance"]))) for step, _ in pairs])
+        axes = np.mean(np.abs(err) <= half, axis=0)
+        print(f"{arm:5s}: truth inside the 90 % region in {inside} of {len(pairs)} steps "
+              f"({100 * inside / len(pairs):.0f} %, 95 % interval {100 * ci.low:.0f}-{100 * ci.high:.0f} %); "
+              f"median NEES {np.median([step['nees'] for step, _ in pairs]):.2f} (2.37 when calibrated); per axis "
               f"x {100 * axes[0]:.0f} %, z {100 * axes[1]:.0f} %, theta {100 * axes[2]:.0f} %")
-
-
-def _truths(records: list[dict], arm: str, k: int) -> list[float]:
-    """The true value of axis ``k`` for every step counted, in the same order as the steps."""
-    out = []
-    for r in records:
-        for s in r["steps"]:
-            if s[arm].get("in_90") is not None:
-                out.append(r["truth"][arm][k])
-    return out
 
 
 if __name__ == "__main__":

@@ -33,9 +33,9 @@ def _tolerance(text: str):
     from multiscope.estimator.credible import Tolerance
 
     try:
-        return Tolerance.parse(text, where="")
+        return Tolerance.parse(text, where=None)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).lstrip(": ")) from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _belief_line(est) -> str:

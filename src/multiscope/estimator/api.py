@@ -159,6 +159,6 @@ def estimate_to_dict(estimates: list[ActionEstimate], config: EstimatorConfig, a
     }
     if tolerance is not None and final is not None:
         record["tolerance"] = {"translation_m": tolerance.translation, "rotation_rad": tolerance.rotation}
-        record["more_pokes_needed"] = more_pokes_needed({arm: belief_covariance(final, arm) for arm in ARMS},
-                                                        tolerance)
+        record["more_pokes_needed"] = more_pokes_needed(
+            {arm: np.asarray(steps[-1][arm]["covariance"]) for arm in ARMS}, tolerance)
     return record

@@ -56,17 +56,23 @@ class Tolerance:
     rotation: float
 
     @classmethod
-    def parse(cls, text: str, where: str = "--tolerance") -> "Tolerance":
-        """``"0.2cm,1deg"`` (units m, cm, mm; deg, rad) -> Tolerance; ValueError with one line naming ``where``."""
+    def parse(cls, text: str, where: str | None = "--tolerance") -> "Tolerance":
+        """``"0.2cm,1deg"`` (units m, cm, mm; deg, rad) -> Tolerance.
+
+        Raises:
+            ValueError: one line, prefixed with ``where`` (none when ``where`` is None: argparse names the flag).
+        """
         parts = [p.strip() for p in str(text).split(",")]
-        if len(parts) != 2:
-            raise ValueError(f"{where}: expected a translation and a rotation such as 0.2cm,1deg, got {text!r}")
-        trans, rot = _quantity(parts[0], {"m": 1.0, "cm": 0.01, "mm": 0.001}, where, text), \
-            _quantity(parts[1], {"deg": np.pi / 180.0, "rad": 1.0}, where, text)
-        return cls(trans, rot)
+        try:
+            if len(parts) != 2:
+                raise ValueError(f"expected a translation and a rotation such as 0.2cm,1deg, got {text!r}")
+            return cls(_quantity(parts[0], {"m": 1.0, "cm": 0.01, "mm": 0.001}, text),
+                       _quantity(parts[1], {"deg": np.pi / 180.0, "rad": 1.0}, text))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}" if where else str(exc)) from None
 
 
-def _quantity(text: str, units: dict[str, float], where: str, whole: str) -> float:
+def _quantity(text: str, units: dict[str, float], whole: str) -> float:
     for unit in sorted(units, key=len, reverse=True):
         if text.endswith(unit):
             try:
@@ -74,9 +80,9 @@ def _quantity(text: str, units: dict[str, float], where: str, whole: str) -> flo
             except ValueError:
                 break
             if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{where}: {text!r} must be a positive finite value")
+                raise ValueError(f"{text!r} must be a positive finite value")
             return value * units[unit]
-    raise ValueError(f"{where}: {text!r} in {whole!r} needs a unit ({', '.join(units)})")
+    raise ValueError(f"{text!r} in {whole!r} needs a unit ({', '.join(units)})")
 
 
 def region_90(covariance: np.ndarray) -> dict:

@@ -563,14 +563,14 @@ class MultiScope:
         """
         c = self.config
         t0 = time.perf_counter()
-        best = self._refine([m.observation for m in memory], self._modes(ev, score, poses, c.refine_modes),
-                            previous=previous)
+        best, results = self._refine([m.observation for m in memory],
+                                     self._modes(ev, score, poses, c.refine_modes), previous=previous)
         noisy = any(m.observation.sensor_sigma for m in memory)
+        accepted = best is not None and (not noisy or best.max_residual <= c.refine_accept_residual)
         if best is not None:
-            accepted = not noisy or best.max_residual <= c.refine_accept_residual
             centre = best.poses if accepted else estimate.poses
-            estimate.covariance = {arm: mixture_covariance(self.refinements, arm, centre[arm]) for arm in ARMS}
-        if best is not None and accepted:
+            estimate.covariance = {arm: mixture_covariance(results, arm, centre[arm]) for arm in ARMS}
+        if accepted:
             estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
             estimate.refined = True
             # The refined pair joins the carried population in place of the worst.
@@ -616,8 +616,9 @@ class MultiScope:
         return modes
 
     def _refine(self, observations: list[ActionObservation], modes: list[dict],
-                previous: dict[str, np.ndarray] | None = None) -> Refinement | None:
-        """The lowest-cost refinement (:mod:`multiscope.estimator.refine`) that is a valid grasp.
+                previous: dict[str, np.ndarray] | None = None) -> tuple[Refinement | None, list[Refinement]]:
+        """The lowest-cost refinement (:mod:`multiscope.estimator.refine`) that is a valid grasp, and every
+        valid refinement tried (the belief's mixture, :func:`mixture_covariance`).
 
         Starts: the filter's ``modes`` and the ``previous`` action's estimate (which explained
         every earlier poke). When even the best leaves a poke unexplained (a whitened residual
@@ -626,14 +627,14 @@ class MultiScope:
         with the other (the probe about its tip), over its prior's range.
         """
         best = None
-        self.refinements = []
+        results: list[Refinement] = []
 
         def consider(start: dict, budget: int | None = None, candidate: bool = True) -> Refinement | None:
             nonlocal best
             result = refine(self.objects, observations, start, self.config, max_evaluations=budget)
             if result is None or not all(self._valid(arm, result.poses[arm][None])[0] for arm in ARMS):
                 return None
-            self.refinements.append(result)
+            results.append(result)
             if candidate and (best is None or result.cost < best.cost):
                 best = result
             return result
@@ -667,7 +668,7 @@ class MultiScope:
                 lead = min(restarted, key=lambda r: r.cost)
                 if lead is best:
                     consider(lead.poses)
-        return best
+        return best, results
 
     def _turned_about_contact(self, base: Refinement, arm: str, observations: list[ActionObservation]) -> list[dict]:
         """Starts with ``arm``'s object turned about its mean contact point (in its E) over the prior's theta range."""

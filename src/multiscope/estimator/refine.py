@@ -362,7 +362,7 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
 
     Args:
         objects: arm -> :class:`~multiscope.estimator.multiscope.ObjectSetup`.
-        observations: the :class:`~multiscope.estimator.multiscope.ActionObservation` s so far.
+        observations: the :class:`~multiscope.estimator.observations.ActionObservation` s so far.
         config: the :class:`~multiscope.estimator.config.EstimatorConfig`.
         max_evaluations: the solver's budget (default ``config.refine_max_evaluations``).
     """

@@ -16,6 +16,7 @@ import numpy as np
 
 from multiscope import files
 from multiscope.arms import ARMS
+from multiscope.estimator.credible import CHI2_90
 
 PLANES = (("x", "z", 0, 1), ("x", "θ", 0, 2), ("z", "θ", 1, 2))
 PLANE_COLOURS = ("tab:red", "tab:green", "tab:blue")
@@ -28,8 +29,6 @@ def _errors(particles: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 #: Metres and radians to the picture's cm and degrees, per axis of [x, z, theta].
 _UNITS = np.array([100.0, 100.0, np.rad2deg(1.0)])
-#: The 90 % quantile of chi-square with 2 degrees of freedom: a 2-D marginal's 90 % ellipse.
-_CHI2_2_90 = 4.6052
 
 
 def _region(ax, covariance: np.ndarray, centre: np.ndarray, i: int, j: int) -> None:
@@ -38,7 +37,7 @@ def _region(ax, covariance: np.ndarray, centre: np.ndarray, i: int, j: int) -> N
 
     block = covariance[np.ix_([i, j], [i, j])] * np.outer(_UNITS[[i, j]], _UNITS[[i, j]])
     values, vectors = np.linalg.eigh(block)
-    width, height = 2.0 * np.sqrt(_CHI2_2_90 * np.maximum(values, 0.0))
+    width, height = 2.0 * np.sqrt(CHI2_90[2] * np.maximum(values, 0.0))  # a 2-D marginal's 90 % ellipse
     angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))
     ax.add_patch(Ellipse((centre[i], centre[j]), height, width, angle=angle, fill=False, ec="k", lw=0.8, ls="--"))
 
