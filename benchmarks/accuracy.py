@@ -68,6 +68,12 @@ def main() -> None:
     if ratio["tool"]["n"]:
         print(f"final translation error / its Cramer-Rao bound, mean over trials: tool {ratio['tool']['mean']:.2f}, "
               f"probe {ratio['probe']['mean']:.2f}")
+    search = summary.get("search")
+    if search:
+        print(f"global search (scoring only): {search['misses']} of {search['n']} trials miss the tool by more than "
+              f"{search['miss_cm']:g} cm; in {search['misses_truth_preferred']} of them the pokes fit the true poses "
+              f"better than the estimate (both refined, whitened cost lower by more than 1): the search missed a "
+              f"better answer, the likelihood did not choose a wrong one")
     cover = summary["coverage_90"]
     print(f"truth inside the reported 90 % region: tool {100 * cover['tool']['fraction']:.0f}%, probe "
           f"{100 * cover['probe']['fraction']:.0f}% of {cover['tool']['steps']} steps "

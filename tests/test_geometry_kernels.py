@@ -188,3 +188,47 @@ def test_cone_violation_vectorised_matches_one_at_a_time(box_geometry):
     own = np.maximum(np.arccos(np.clip(-np.einsum("ij,ij->i", box_geometry.normals_O[idx], forces), -1, 1))
                      - 0.3 - box_geometry.cone_extra[idx], 0.0)
     assert np.all(beyond <= own + 1e-12)
+
+
+def test_smooth_cone_violation_is_the_face_excess_away_from_edges_and_slopes_towards_an_edge(box_geometry):
+    half_angle = np.arctan(0.5)
+    n, t = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    point = np.array([[0.01, 0.0, 0.04]])  # the +x face's middle, far from every edge
+    for angle in (0.1, half_angle - 0.01):
+        B, _, _ = box_geometry.smooth_cone_violation(point, _inward(angle, n, t)[None], half_angle)
+        assert B[0] == pytest.approx(0.0, abs=1e-12)
+    for angle in (half_angle + 0.1, 0.9):
+        B, d_point, _ = box_geometry.smooth_cone_violation(point, _inward(angle, n, t)[None], half_angle)
+        assert B[0] == pytest.approx(angle - half_angle, abs=1e-6)  # every nearby sample shares the face's normal
+        assert np.abs(d_point).max() < 1e-3  # and no slope: nothing nearby does better
+    # A diagonal push between the +x side and the +z end fits only at their edge: 2 mm below it the
+    # smooth violation is below the face's own excess, and its slope points up, towards the edge
+    # (the step-wise cone_violation gives the face's excess and no slope at all).
+    diagonal = -(n + t) / np.sqrt(2)
+    near = np.array([[0.01, 0.0, 0.088]])
+    B, d_point, _ = box_geometry.smooth_cone_violation(near, diagonal[None], half_angle)
+    step, _ = box_geometry.cone_violation(near, diagonal[None], half_angle)
+    assert step[0] == pytest.approx(np.pi / 4 - half_angle, abs=1e-9)
+    assert B[0] < step[0] and d_point[0, 2] < 0
+    at_edge, _, _ = box_geometry.smooth_cone_violation(np.array([[0.01, 0.0, 0.09]]), diagonal[None], half_angle)
+    assert at_edge[0] < 0.5 * B[0] and at_edge[0] < np.deg2rad(2.0)  # the edge takes it, to the softness
+
+
+def test_smooth_cone_violation_derivatives_match_finite_differences(box_geometry):
+    rng = np.random.default_rng(5)
+    idx = rng.choice(len(box_geometry.points_O), 60, replace=False)
+    points = box_geometry.points_O[idx] + rng.normal(0.0, 0.0005, (60, 3))
+    forces = -box_geometry.normals_O[idx] + rng.normal(0.0, 0.6, (60, 3))
+    forces /= np.linalg.norm(forces, axis=1, keepdims=True)
+    B, d_point, d_inward = box_geometry.smooth_cone_violation(points, forces, 0.3)
+    assert np.all(B >= 0) and (B > 0).mean() > 0.3
+    def central(f, x, step):
+        return np.stack([(f(x + step * np.eye(3)[j]) - f(x - step * np.eye(3)[j])) / (2 * step) for j in range(3)], axis=1)
+
+    for x, analytic, f in ((points, d_point, lambda p: box_geometry.smooth_cone_violation(p, forces, 0.3)[0]),
+                           (forces, d_inward, lambda u: box_geometry.smooth_cone_violation(points, u, 0.3)[0])):
+        fd, fd_fine = central(f, x, 1e-7), central(f, x, 2.5e-8)
+        # Where the two steps disagree a sample's cone edge (or the k nearest set) lies within the step.
+        smooth = np.all(np.abs(fd - fd_fine) <= 1e-4 * np.maximum(1.0, np.abs(fd)), axis=1)
+        assert smooth.mean() > 0.9
+        np.testing.assert_allclose(analytic[smooth], fd[smooth], rtol=1e-4, atol=1e-4)

@@ -1,5 +1,7 @@
 """The joint refinement (multiscope.estimator.refine) on a noiseless simulated wrench episode."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.optimize._numdiff import approx_derivative
@@ -41,8 +43,10 @@ def _errors(poses):
     return out
 
 
-def test_analytic_jacobian_matches_finite_differences_away_from_kinks(problem):
+@pytest.mark.parametrize("cone", ["samples", "smooth"])
+def test_analytic_jacobian_matches_finite_differences_away_from_kinks(problem, cone):
     objects, observations, truth, config = problem
+    config = dataclasses.replace(config, refine_cone=cone)
     p = _Problem(objects, observations, config)
     rng = np.random.default_rng(0)
     compared = 0
@@ -116,24 +120,44 @@ def test_refine_is_bounded_to_the_prior_box_and_gives_none_without_observations(
     assert refine(objects, [], far, config) is None
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known limitation, left for the noise work (issue 10): the friction-cone residual takes the nearest "
-    "samples' normals, so it is piecewise constant in the contacts and has no slope along the surface; a "
-    "contact that lands on the wrong facet is re-seated once, but from some starts 1 mm / 1 deg off the truth "
-    "a single refinement still stops at whitened costs of 15-170 (the estimator's restarts and the filter's "
-    "modes cover it in trials)"))
-def test_refine_from_starts_a_millimetre_and_a_degree_off_converges_to_the_truth(problem):
-    objects, observations, _, config = problem
+def _from_starts_a_millimetre_and_a_degree_off(objects, observations, config) -> list:
+    """Eight refinements, each started up to 1 mm and 1 deg off the truth in every coordinate of both poses."""
     rng = np.random.default_rng(0)
-    failures = []
-    for k in range(8):
+    results = []
+    for _ in range(8):
         offset = rng.uniform(-1, 1, 6) * np.tile([0.001, 0.001, np.deg2rad(1.0)], 2)
         start = {"tool": TRUTH["tool"] + offset[:3], "probe": TRUTH["probe"] + offset[3:]}
-        result = refine(objects, observations, start, config)
+        results.append(refine(objects, observations, start, config))
+    return results
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known limitation of refine_cone: samples (the default): the friction-cone residual takes the nearest "
+    "samples' normals, so it is piecewise constant in the contacts and has no slope along the surface; a "
+    "contact that lands on the wrong facet is re-seated once, but from 2 of these 8 starts 1 mm / 1 deg off "
+    "the truth a single refinement still stops at whitened costs of 2-9 (refine_cone: smooth, tested below, "
+    "converges from all 8)"))
+def test_refine_from_starts_a_millimetre_and_a_degree_off_converges_to_the_truth(problem):
+    objects, observations, _, config = problem
+    failures = []
+    for k, result in enumerate(_from_starts_a_millimetre_and_a_degree_off(objects, observations, config)):
         errors = _errors(result.poses)
         if not (result.cost < 0.5 and all(errors[arm][0] < 1.0 and errors[arm][1] < 0.3 for arm in ARMS)):
             failures.append((k, round(result.cost, 2), errors))
     assert not failures, failures
+
+
+def test_the_smooth_cone_refines_every_start_a_millimetre_and_a_degree_off_to_one_minimum(problem):
+    objects, observations, _, config = problem
+    results = _from_starts_a_millimetre_and_a_degree_off(objects, observations,
+                                                         dataclasses.replace(config, refine_cone="smooth"))
+    costs = []
+    for k, result in enumerate(results):
+        errors = _errors(result.poses)
+        assert all(errors[arm][0] < 1.0 and errors[arm][1] < 0.5 for arm in ARMS), (k, errors)
+        costs.append(result.cost)
+    # The same minimum from every start (the softness leaves a small floor at the probe's tip).
+    assert max(costs) < 1.0 and max(costs) - min(costs) < 0.1, costs
 
 
 def test_refined_variances_never_exceed_the_priors_from_any_start_in_the_box(problem):

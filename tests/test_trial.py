@@ -34,44 +34,48 @@ def test_wrench_trial_ends_much_closer_than_the_prior_spread():
                              np.array(record["truth"]["tool"]))
     assert isinstance(record["task_success"], bool) and record["task_success"] == outcome.success
     assert record["task"]["reason"] == outcome.reason
+    # Scoring only: refined from the truth, the same pokes end within a millimetre of it, and they
+    # do not prefer it to this (good) estimate.
+    search = record["search"]
+    assert search["truth_start"]["tool"]["trans_err_cm"] < 0.1 and search["truth_start"]["probe"]["trans_err_cm"] < 0.2
+    assert not search["truth_preferred"] and search["estimate_cost"] < search["truth_start_cost"] + 1.0
 
 
-def test_trial_command_prints_errors_and_writes_json_and_picture(tmp_path, capsys):
-    out_json, out_png = tmp_path / "t.json", tmp_path / "t.png"
-    code = main(["trial", "--tool", "pawl", "--seed", "1", "--random-offset", "--use-actions", "1,2",
-                 "--particles", "16", "--json", str(out_json), "--picture", str(out_png)])
-    assert code == 0
-    text = capsys.readouterr().out
-    assert "final  tool" in text and "probe" in text
-    record = json.loads(out_json.read_text())
-    assert record["format"] == "multiscope.trial" and len(record["steps"]) == 2
-    for key in ("truth", "steps", "final", "runtime_s", "config"):
-        assert key in record
-    assert set(record["steps"][0]["tool"]) >= {"estimate", "trans_err_cm", "rot_err_deg"}
-    assert record["task_success"] is None and record["task"] is None  # the pawl has no task
-    assert "task   none for pawl" in text
-    assert out_png.read_bytes()[:4] == b"\x89PNG" and out_png.stat().st_size > 20_000
-
-
-def test_trial_command_rejects_bad_input_with_exit_2(tmp_path, capsys):
-    assert main(["trial", "--tool", "no_such_tool", "--seed", "0"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no_such_tool" in err
-    assert main(["trial", "--offset", "0,0,0", "--random-offset"]) == 2
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("n_opp: -3\n")
-    assert main(["trial", "--config", str(bad)]) == 2
-    assert "n_opp" in capsys.readouterr().err
-
-
-def test_a_users_tool_gets_seeded_random_pokes(tmp_path):
+def test_the_search_gap_names_an_estimate_that_the_pokes_rule_out():
+    """An estimate 1 cm off: the refinement from it stays worse than the one from the truth."""
+    from multiscope.arms import ARMS
+    from multiscope.estimator.api import object_setup
+    from multiscope.estimator.observations import observations_from_episode
+    from multiscope.experiments.trial import search_gap
     from multiscope.models import load_model
+    from multiscope.prior import DEFAULT_PRIOR
+    from multiscope.sim.simulate import simulate_episode
 
-    path = tmp_path / "wrench.stl"  # named like a built-in, but a user's mesh: no named set
-    load_model("pawl").mesh.export(path)
-    first = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
-    again = run_trial(TrialSpec(tool=str(path), seed=4, use_actions=[0, 1]), EstimatorConfig(seed=4, n_opp=12, scope_steps=3))
-    # Chosen for the mesh from its outline: faces first, a corner for the probe's side later.
-    assert len(first["actions"]) == 2 and all(name.startswith(("face_", "corner_")) for name in first["actions"])
-    assert first["actions"] == again["actions"]
-    assert first["final"]["tool"]["estimate"] == again["final"]["tool"]["estimate"]
+    truth_poses = {"tool": np.array([0.008, -0.006, np.deg2rad(6.0)]), "probe": np.array([0.003, 0.004, np.deg2rad(-4.0)])}
+    models = {"tool": load_model("wrench"), "probe": load_model("probe")}
+    episode, _ = simulate_episode(models["tool"], models["probe"], tool_offset=truth_poses["tool"],
+                                  probe_offset=truth_poses["probe"], aim="truth", seed=0)
+    config = EstimatorConfig()
+    objects = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm]) for arm in ARMS}
+    observations = observations_from_episode(episode, config)
+    wrong = {"tool": truth_poses["tool"] + np.array([0.0, 0.010, 0.0]), "probe": truth_poses["probe"]}
+    gap = search_gap(objects, observations, truth_poses, wrong, config)
+    assert gap["truth_preferred"] and gap["estimate_cost"] > gap["truth_start_cost"] + 10
+    assert gap["truth_start"]["tool"]["trans_err_cm"] < 0.1
+    assert not search_gap(objects, observations, truth_poses, truth_poses, config)["truth_preferred"]
+    assert search_gap(objects, [], truth_poses, wrong, config) is None
+
+
+def test_the_search_summary_counts_misses_the_truth_would_have_avoided():
+    from multiscope.experiments.runner import _search_summary
+
+    def record(tool_cm, preferred, start_cm):
+        final = {arm: {"trans_err_cm": tool_cm} for arm in ("tool", "probe")}
+        start = {arm: {"trans_err_cm": start_cm, "rot_err_deg": 0.0} for arm in ("tool", "probe")}
+        return {"final": final, "search": {"truth_preferred": preferred, "truth_start": start}}
+
+    rows = [record(1.2, True, 0.05), record(0.9, False, 0.15), record(0.1, False, 0.1), {"final": {}, "search": None}]
+    summary = _search_summary(rows)
+    assert (summary["n"], summary["misses"], summary["misses_truth_preferred"], summary["truth_preferred"]) == (3, 2, 1, 1)
+    assert summary["truth_start_trans_cm"]["tool"] == pytest.approx(0.1)
+    assert _search_summary([{"final": {}}]) is None

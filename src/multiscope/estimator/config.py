@@ -179,6 +179,10 @@ class EstimatorConfig:
     # The refinement's measurement model: "wrench" (each arm's wrench under its Sigma_m, a contact and a
     # force per poke) or "lines" (each arm's line of action, a contact per poke). See docs/estimator.md.
     refine_model: Literal["wrench", "lines"] = "lines"
+    # The friction-cone residual of the lines model: "smooth" (a kernel-weighted soft minimum over the
+    # nearby samples' cones, with a slope along the surface: ObjectGeometry.smooth_cone_violation) or
+    # "samples" (the nearest samples' cones, a step function of the contact).
+    refine_cone: Literal["smooth", "samples"] = "samples"
     refine_modes: _integer(ge=1, le=20) = 3  # distinct modes of the final pairs refined; the lowest cost wins
     refine_line_sigma: _number(ge=1e-6, le=0.1) = 0.0003  # m, a contact's distance from a measured line (floor)
     refine_surface_sigma: _number(ge=1e-6, le=0.1) = 0.0003  # m, a contact's distance from each surface

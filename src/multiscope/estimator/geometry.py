@@ -17,6 +17,10 @@ from multiscope.models.sampling import sharp_edge_samples
 
 #: Samples within this distance (m) of a contact count for its friction cone (see ``cone_violation``).
 NORMAL_RADIUS = 0.0012
+#: The smooth cone's kernel width (m, about the samples' spacing) and softness (rad): see
+#: ``ObjectGeometry.smooth_cone_violation``.
+SMOOTH_CONE_RADIUS = 0.001
+SMOOTH_CONE_SOFTNESS = float(np.deg2rad(1.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,6 +157,45 @@ class ObjectGeometry:
         best = np.argmin(beyond, axis=1)
         rows = np.arange(len(idx))
         return beyond[rows, best], normals[rows, best]
+
+    def smooth_cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
+                              radius: float = SMOOTH_CONE_RADIUS, softness: float = SMOOTH_CONE_SOFTNESS,
+                              k: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`cone_violation` made smooth in the point, for a solver that slides contacts.
+
+        Over the ``k`` nearest samples, each weighted ``a_j = exp(-|p - s_j|^2 / 2 radius^2)``:
+        ``B = -softness * log(sum a_j exp(-b_j / softness) / sum a_j)``, where ``b_j`` is how far
+        the force leaves sample ``j``'s (widened) cone. ``B`` is 0 where every nearby sample takes
+        the force, about the smallest ``b_j`` of the nearest samples otherwise, and where only a
+        sample a distance ``d`` further away takes it, about ``softness * d^2 / 2 radius^2``:
+        its slope leads a contact to where the surface faces the force, across facets and
+        edges, which the nearest sample's step-wise normal cannot.
+
+        Args:
+            points_O: ``(n, 3)`` contact points (O).
+            inward_O: ``(n, 3)`` unit force directions on the object (pointing into it).
+            half_angle: rad, the friction cone's half-angle.
+        Returns:
+            ``B (n,)`` (rad, >= 0), ``dB/dp (n, 3)`` and ``dB/d inward (n, 3)``.
+        """
+        points_O = np.atleast_2d(points_O)
+        dist, idx = self.tree.query(points_O, k=min(k, len(self.points_O)))
+        dist, idx = np.atleast_2d(dist), np.atleast_2d(idx)
+        normals = self.normals_O[idx]  # (n, k, 3)
+        cos = np.clip(-np.einsum("nkj,nj->nk", normals, inward_O), -1.0, 1.0)
+        angle = np.arccos(cos)
+        b = np.maximum(angle - half_angle - self.cone_extra[idx], 0.0)
+        log_a = -0.5 * (dist / radius) ** 2
+        log_a = log_a - log_a.max(axis=1, keepdims=True)
+        a = np.exp(log_a)
+        e = a * np.exp(-(b - b.min(axis=1, keepdims=True)) / softness)
+        q, p = a / a.sum(axis=1, keepdims=True), e / e.sum(axis=1, keepdims=True)
+        B = b.min(axis=1) - softness * (np.log(e.sum(axis=1)) - np.log(a.sum(axis=1)))
+        rel = points_O[:, None, :] - self.points_O[idx]  # (n, k, 3)
+        d_point = np.einsum("nk,nkj->nj", p - q, rel) * softness / radius**2
+        sin = np.sqrt(np.maximum(1.0 - cos**2, 1e-12))
+        d_inward = np.einsum("nk,nkj->nj", p * (b > 0) / sin, normals)
+        return np.maximum(B, 0.0), d_point, d_inward
 
     def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""

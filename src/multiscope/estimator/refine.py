@@ -143,8 +143,13 @@ class _Problem:
             sdf = self.objects[arm].geometry.sdf
             distance, gradient = sdf.distance_and_derivative(c_O) if hasattr(sdf, "distance_and_derivative") else sdf(c_O)
             f_O = self.force_E[arm] @ R_T.T
-            beyond, normals = self.objects[arm].geometry.cone_violation(c_O, f_O, cone)
-            cos = np.clip(-np.einsum("ij,ij->i", f_O, normals), -1.0, 1.0)
+            geo = self.objects[arm].geometry
+            smooth = c.refine_cone == "smooth"
+            if smooth:
+                beyond, d_point, d_inward = geo.smooth_cone_violation(c_O, f_O, cone)
+            else:
+                beyond, normals = geo.cone_violation(c_O, f_O, cone)
+                cos = np.clip(-np.einsum("ij,ij->i", f_O, normals), -1.0, 1.0)
             active = beyond > 0
             delta = contacts - self.line_point[arm]
             res[:, 2 * k:2 * k + 2] = np.einsum("nkj,nj->nk", self.line_basis[arm], delta) / self.line_sigma[arm][:, None]
@@ -165,6 +170,17 @@ class _Problem:
             dc = np.einsum("nj,jk,nkl->nl", g, R_T, self.E_R_W[arm])  # (n, 3)
             for i in range(n):
                 jac[i, 4 + k, 6 + 3 * i:9 + 3 * i] = dc[i]
+            sigma_a = self.angle_sigma[arm]
+            if smooth:
+                # d c_O / d (x, z) = -R^T e_x, -R^T e_z; d c_O / d theta = dR^T rel; d f_O / d theta = dR^T f_E
+                jac[:, 6 + k, off + 0] = -(d_point @ R_T[:, 0]) / sigma_a
+                jac[:, 6 + k, off + 1] = -(d_point @ R_T[:, 2]) / sigma_a
+                jac[:, 6 + k, off + 2] = (np.einsum("nj,nj->n", d_point, rel @ dRT.T)
+                                          + np.einsum("nj,nj->n", d_inward, self.force_E[arm] @ dRT.T)) / sigma_a
+                d_contact = np.einsum("nj,jk,nkl->nl", d_point, R_T, self.E_R_W[arm]) / sigma_a[:, None]
+                for i in range(n):
+                    jac[i, 6 + k, 6 + 3 * i:9 + 3 * i] = d_contact[i]
+                continue
             # cone: d angle / d theta = -1/sin(angle) * d cos / d theta, cos = -f_O . n
             # (the nearest samples' normals change in steps: no derivative along the surface)
             sin = np.sqrt(np.maximum(1.0 - cos**2, 1e-12))
@@ -197,7 +213,11 @@ class _Problem:
                                        / self.line_sigma[arm][poke][:, None])
             out[:, 4 + k] = distance / self.config.refine_surface_sigma
             if cones:
-                beyond, _ = self.objects[arm].geometry.cone_violation(c_O, self.force_E[arm][poke] @ R_T.T, cone)
+                geo, f_O = self.objects[arm].geometry, self.force_E[arm][poke] @ R_T.T
+                if self.config.refine_cone == "smooth":
+                    beyond = geo.smooth_cone_violation(c_O, f_O, cone)[0]
+                else:
+                    beyond = geo.cone_violation(c_O, f_O, cone)[0]
                 out[:, 6 + k] = beyond / self.angle_sigma[arm][poke]
         return out
 

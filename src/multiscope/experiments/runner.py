@@ -189,6 +189,23 @@ def run_trials(specs: Iterable[TrialSpec], out_dir: str | Path,
                     failed_fields=failed_fields)
 
 
+#: A final tool error (cm) beyond this counts as a miss in the search summary (the bolt's clearance is 0.19 cm).
+MISS_CM = 0.3
+
+
+def _search_summary(records: list[dict]) -> dict | None:
+    """How many misses a perfect global search of the same likelihood would have avoided (records' ``search``)."""
+    rows = [r for r in records if r.get("search")]
+    if not rows:
+        return None
+    misses = [r for r in rows if r["final"]["tool"]["trans_err_cm"] > MISS_CM]
+    return {"n": len(rows), "truth_preferred": sum(r["search"]["truth_preferred"] for r in rows),
+            "misses": len(misses), "misses_truth_preferred": sum(r["search"]["truth_preferred"] for r in misses),
+            "miss_cm": MISS_CM,
+            "truth_start_trans_cm": {arm: float(np.mean([r["search"]["truth_start"][arm]["trans_err_cm"] for r in rows]))
+                                     for arm in ("tool", "probe")}}
+
+
 def summarize_trials(records: list[dict]) -> dict:
     """Per object and per action: translation (cm) and signed rotation (deg) statistics over trials."""
     failed = [r for r in records if r.get("failed")]
@@ -223,6 +240,7 @@ def summarize_trials(records: list[dict]) -> dict:
     # Error / Cramer-Rao bound: the final translation error over the bound on its RMS, per trial.
     out["error_over_bound"] = {arm: summarize([r["final"][arm]["trans_err_cm"] / r["bound"][arm]["trans_cm"]
                                                for r in records if r.get("bound")]) for arm in ("tool", "probe")}
+    out["search"] = _search_summary(records)
     tasks = [r["task_success"] for r in records if r.get("task_success") is not None]
     out["task_success"] = {"fraction": float(np.mean(tasks)), "n": len(tasks)} if tasks else None
     out["aims"] = sorted({r.get("aim", "truth") for r in records})

@@ -139,6 +139,37 @@ def _bound(estimator: MultiScope, state, truth, config: EstimatorConfig) -> dict
     return bound_summary(cov)
 
 
+#: A refinement started at the truth that ends this much (whitened cost) below the estimate's own
+#: fits the pokes better: the estimate is a failure of the global search, not of the likelihood.
+SEARCH_MARGIN = 1.0
+
+
+def search_gap(objects: dict, observations: list, true_poses: dict[str, np.ndarray], final: dict[str, np.ndarray],
+               config: EstimatorConfig) -> dict | None:
+    """Scoring only (it reads the truth): did the pokes prefer the truth to the estimate?
+
+    The joint refinement (:func:`multiscope.estimator.refine.refine`) over every poke used, once
+    started at the final estimate and once at the true poses. Where the truth's refinement ends
+    at a lower whitened cost than the estimate's (by :data:`SEARCH_MARGIN`), the pokes fit the
+    truth better and the global search missed it; where it does not, the pokes themselves leave
+    the estimate as good an explanation. (Both refinements are local: from the truth it stays
+    near the truth, so its error is no estimate of what a perfect search would reach.)
+    """
+    from multiscope.estimator.refine import refine
+
+    if not observations:
+        return None
+    found = refine(objects, observations, final, config)
+    poses = {arm: np.asarray(true_poses[arm], dtype=float) for arm in ARMS}
+    at_truth = refine(objects, observations, poses, config)
+    if found is None or at_truth is None:
+        return None
+    errors = {arm: pose_errors(at_truth.poses[arm], poses[arm]) for arm in ARMS}
+    return {"estimate_cost": found.cost, "truth_start_cost": at_truth.cost,
+            "truth_preferred": bool(at_truth.cost < found.cost - SEARCH_MARGIN),
+            "truth_start": {arm: {"trans_err_cm": errors[arm][0], "rot_err_deg": errors[arm][1]} for arm in ARMS}}
+
+
 def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
               models: dict[str, ObjectModel] | None = None,
               on_action: Callable[[int, dict], None] | None = None) -> dict:
@@ -266,6 +297,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     final = {arm: {k: steps[-1][arm][k] for k in ("estimate", "spread", "trans_err_cm", "rot_err_deg")} for arm in ARMS}
     # The bolt task with the final tool estimate (paper Sec. IV-D); None for a tool without a jaw.
     task = task_for_trial(models["tool"], np.asarray(final["tool"]["estimate"]), truth_poses["tool"])
+    search = search_gap(estimator.objects, [m.observation for m in state.memory if m.observation is not None],
+                        truth.poses, {arm: np.asarray(final[arm]["estimate"]) for arm in ARMS}, config)
     return {
         "format": TRIAL_FORMAT,
         "version": TRIAL_VERSION,
@@ -287,6 +320,7 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         "steps": steps,
         "final": final,
         "bound": bound,
+        "search": search,
         "task_success": None if task is None else bool(task.success),
         "task": None if task is None else task.to_dict(),
         "runtime_s": t_end - t_start,
