@@ -16,7 +16,7 @@ the search failures (the pokes fit the true poses better than the estimate: scor
 only, ``multiscope.experiments.trial.search_gap``), seconds per episode, and against the
 default the episodes where the tool's error is lower / higher by more than 0.05 cm.
 
-Each result is written to OUT/replays/<config>/ as it finishes; a rerun resumes.
+Each result is written to OUT/replays/<config>-<hash of its content>/ as it finishes; a rerun resumes.
 Note the protocol's bias: the pokes were planned by the default, so a configuration is
 measured on pokes that were not planned from its own estimates.
 """
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -91,6 +92,12 @@ def replay(episode_path: Path, config: EstimatorConfig, out: Path) -> dict:
     return result
 
 
+def _digest(config: EstimatorConfig) -> str:
+    """A short hash of a configuration's every field but the seed (each episode sets its own)."""
+    fields = {k: v for k, v in config.to_dict().items() if k != "seed"}
+    return hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:10]
+
+
 def _job(args):
     return replay(*args)
 
@@ -118,13 +125,16 @@ def main() -> None:
         episodes = list(tqdm(pool.map(make_episode, [s for s, _ in pairs], [n for _, n in pairs], [folder] * len(pairs)),
                              total=len(pairs), desc="episodes", unit="episode"))
         configs = {DEFAULT: None, **{path.stem: load_config(path) for path in args.config}}
+        # Each configuration's records live under its name and a hash of its whole content: a changed
+        # file is re-run, never answered from another configuration's records.
+        folders = {name: f"{name}-{_digest(c or EstimatorConfig())}" for name, c in configs.items()}
         results: dict[str, dict[tuple[int, float], dict]] = {}
         for name, loaded in configs.items():
             jobs = []
             for (seed, noise), path in zip(pairs, episodes):
                 base = loaded if loaded is not None else EstimatorConfig()
                 config = dataclasses.replace(base, seed=seed)
-                jobs.append((path, config, args.out / "replays" / name / path.name))
+                jobs.append((path, config, args.out / "replays" / folders[name] / path.name))
             done = list(tqdm(pool.map(_job, jobs), total=len(jobs), desc=name, unit="episode"))
             results[name] = dict(zip(pairs, done))
     print(f"\nthe same pokes re-estimated: wrench, seeds {seeds[0]}-{seeds[-1]}, random offsets, pokes planned "
@@ -137,7 +147,7 @@ def main() -> None:
             probe = np.array([rows[k]["final"]["probe"] for k in keys])
             per_poke = np.mean([[step["tool"] for step in rows[k]["per_poke"]] for k in keys], axis=0)
             search = sum(bool(rows[k]["search"] and rows[k]["search"]["truth_preferred"]) for k in keys)
-            line = (f"  {name:<16} tool {tool.mean():.2f} cm  probe {probe.mean():.2f} cm  misses {(tool > MISS_CM).sum()}"
+            line = (f"  {name:<22} tool {tool.mean():.2f} cm  probe {probe.mean():.2f} cm  misses {(tool > MISS_CM).sum()}"
                     f"  search failures {search}  {np.mean([rows[k]['seconds'] for k in keys]):.1f} s/episode"
                     f"  tool after each poke {' '.join(f'{v:.2f}' for v in per_poke)}")
             if name != DEFAULT:

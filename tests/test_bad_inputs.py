@@ -344,7 +344,7 @@ OUT_OF_RANGE = {
     "scale_contact": 0.0, "scale_force": float("inf"), "scale_wrench": 0.0, "scale_memory": -1.0,
     "n_penetration_points": 0, "memory_mode": "all", "line_miss_penalty": -1.0, "noise_initial": [0.0, 0.004, 0.05],
     "noise_final": [0.0004, float("nan"), 0.005], "noise_action_decay": 0.0, "probe_noise_ratio": 0.0,
-    "elite_fraction": 1.0, "delta_c": 0.0, "dropout_noise_gain": 0.5, "estimate": "median",
+    "elite_fraction": 1.0, "resample_temperature": 0.5, "delta_c": 0.0, "dropout_noise_gain": 0.5, "estimate": "median",
     "losses": {"wrench": "yes"}, "min_contact_force": -0.1, "refine": "yes", "refine_modes": 0,
     "refine_line_sigma": 0.0, "refine_surface_sigma": 1.0, "refine_angle_sigma_deg": 0.0, "refine_robust_scale": 0.0,
     "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_prior_starts": -1, "refine_accept_residual": 0.0, "refine_model": "likelihood", "refine_cone": "round",

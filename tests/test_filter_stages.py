@@ -148,6 +148,28 @@ def test_resample_returns_n_pairs_with_their_parents_poses_and_clps(setup):
         np.testing.assert_array_equal(new_idx[arm], ev.states[arm].idx[parents])
 
 
+def test_a_tempered_resample_draws_from_exp_minus_score_over_t(setup):
+    """resample_temperature T: the draws are the untempered kernel's on score / T, so a pair 10 above the
+    best keeps its share at T = 10 and all but vanishes at T = 1."""
+    import dataclasses
+
+    objects, _ = setup
+    ev, _, poses = _scored(40, np.random.default_rng(6))
+    score = np.where(np.arange(40) < 20, 0.0, 10.0)  # half the pairs 10 worse than the others
+    drawn = {}
+    for temperature in (1.0, 10.0):
+        ms = MultiScope(objects, dataclasses.replace(CONFIG, resample_temperature=temperature))
+        rng_state = copy.deepcopy(ms.rng.bit_generator.state)
+        new_poses, _ = ms.resample(ev, score, poses, 400, 1, action=0, step=0, gain=0.0)  # no noise
+        rng = np.random.default_rng()
+        rng.bit_generator.state = rng_state
+        chosen = elite_resample(score / temperature, 400, 1, rng)
+        np.testing.assert_array_equal(new_poses["tool"], poses["tool"][ev.pair_t[chosen]])
+        drawn[temperature] = np.mean(chosen[1:] >= 20)  # the share of the worse half among the draws
+    # exp(-10) ~ 5e-5 of the weight at T = 1; exp(-1) / (1 + exp(-1)) = 0.27 at T = 10.
+    assert drawn[1.0] < 0.01 and abs(drawn[10.0] - np.exp(-1) / (1 + np.exp(-1))) < 0.05
+
+
 def test_resample_perturbs_all_but_the_elites_inside_the_prior(setup):
     objects, _ = setup
     ms = MultiScope(objects, CONFIG)

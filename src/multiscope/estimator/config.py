@@ -169,6 +169,9 @@ class EstimatorConfig:
     noise_final: Noise3 = (0.0004, 0.0004, float(np.deg2rad(0.3)))  # each at most noise_initial's
     noise_action_decay: _number(gt=0, le=1) = 0.7  # each later action starts with a smaller noise
     probe_noise_ratio: Positive = 0.6  # probe noise relative to the tool's
+    # Resampling weights exp(-score / T) within an action (T > 1 keeps more modes alive; the estimate
+    # and the refinement still weigh exp(-score)). See docs/estimator.md, "The global search".
+    resample_temperature: _number(ge=1.0, le=1000.0) = 1.0
     elite_fraction: Fraction = 0.25  # of n_opp: best pairs kept from the previous step (preventing divergence)
     delta_c: Positive = 4.0  # memory dropout when S_C0 > delta_c * max(S_C-1, 1); see docs/estimator.md
     dropout_noise_gain: _number(ge=1, le=100) = 3.0  # noise widening after a dropout

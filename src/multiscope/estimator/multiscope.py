@@ -697,7 +697,9 @@ class MultiScope:
         Returns arm -> ``(n, 3)`` poses and arm -> the CLPs each inherits from its parent.
         The perturbation is the noise model (:meth:`_sigma`, widened by ``gain``).
         """
-        chosen = elite_resample(score, n, n_elite, self.rng)
+        # Tempered: weights exp(-score / T). The pair losses are sums of many terms, each scaled to
+        # about one sigma, and exp(-score) collapses the population onto one mode within a few steps.
+        chosen = elite_resample(score / self.config.resample_temperature, n, n_elite, self.rng)
         new_poses, new_idx = {}, {}
         for arm, parents in (("tool", ev.pair_t[chosen]), ("probe", ev.pair_p[chosen])):
             p = poses[arm][parents]
