@@ -36,9 +36,9 @@ from tqdm import tqdm
 
 from multiscope import files
 from multiscope.estimator.config import EstimatorConfig, load_config
+from multiscope.experiments.runner import MISS_CM
 
 DEFAULT = "default"
-MISS_CM = 0.3
 
 
 def _episode_name(seed: int, noise: float) -> str:

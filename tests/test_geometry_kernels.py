@@ -222,6 +222,9 @@ def test_smooth_cone_violation_derivatives_match_finite_differences(box_geometry
     forces /= np.linalg.norm(forces, axis=1, keepdims=True)
     B, d_point, d_inward = box_geometry.smooth_cone_violation(points, forces, 0.3)
     assert np.all(B >= 0) and (B > 0).mean() > 0.3
+    value_only = box_geometry.smooth_cone_violation(points, forces, 0.3, derivatives=False)
+    np.testing.assert_array_equal(value_only[0], B)
+    assert value_only[1] is None and value_only[2] is None
     def central(f, x, step):
         return np.stack([(f(x + step * np.eye(3)[j]) - f(x - step * np.eye(3)[j])) / (2 * step) for j in range(3)], axis=1)
 

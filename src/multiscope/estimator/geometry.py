@@ -160,7 +160,7 @@ class ObjectGeometry:
 
     def smooth_cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
                               radius: float = SMOOTH_CONE_RADIUS, softness: float = SMOOTH_CONE_SOFTNESS,
-                              k: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                              k: int = 24, derivatives: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """:meth:`cone_violation` made smooth in the point, for a solver that slides contacts.
 
         Over the ``k`` nearest samples, each weighted ``a_j = exp(-|p - s_j|^2 / 2 radius^2)``:
@@ -176,7 +176,7 @@ class ObjectGeometry:
             inward_O: ``(n, 3)`` unit force directions on the object (pointing into it).
             half_angle: rad, the friction cone's half-angle.
         Returns:
-            ``B (n,)`` (rad, >= 0), ``dB/dp (n, 3)`` and ``dB/d inward (n, 3)``.
+            ``B (n,)`` (rad, >= 0), ``dB/dp (n, 3)`` and ``dB/d inward (n, 3)`` (None without ``derivatives``).
         """
         points_O = np.atleast_2d(points_O)
         dist, idx = self.tree.query(points_O, k=min(k, len(self.points_O)))
@@ -191,6 +191,8 @@ class ObjectGeometry:
         e = a * np.exp(-(b - b.min(axis=1, keepdims=True)) / softness)
         q, p = a / a.sum(axis=1, keepdims=True), e / e.sum(axis=1, keepdims=True)
         B = b.min(axis=1) - softness * (np.log(e.sum(axis=1)) - np.log(a.sum(axis=1)))
+        if not derivatives:
+            return np.maximum(B, 0.0), None, None
         rel = points_O[:, None, :] - self.points_O[idx]  # (n, k, 3)
         d_point = np.einsum("nk,nkj->nj", p - q, rel) * softness / radius**2
         sin = np.sqrt(np.maximum(1.0 - cos**2, 1e-12))

@@ -170,7 +170,6 @@ class _Problem:
             dc = np.einsum("nj,jk,nkl->nl", g, R_T, self.E_R_W[arm])  # (n, 3)
             for i in range(n):
                 jac[i, 4 + k, 6 + 3 * i:9 + 3 * i] = dc[i]
-            sigma_a = self.angle_sigma[arm]
             if smooth:
                 # d c_O / d (x, z) = -R^T e_x, -R^T e_z; d c_O / d theta = dR^T rel; d f_O / d theta = dR^T f_E
                 jac[:, 6 + k, off + 0] = -(d_point @ R_T[:, 0]) / sigma_a
@@ -185,7 +184,6 @@ class _Problem:
             # (the nearest samples' normals change in steps: no derivative along the surface)
             sin = np.sqrt(np.maximum(1.0 - cos**2, 1e-12))
             dcos = -np.einsum("nj,nj->n", self.force_E[arm] @ dRT.T, normals)
-            sigma_a = self.angle_sigma[arm]
             jac[:, 6 + k, off + 2] = np.where(active, -dcos / sin, 0.0) / sigma_a
         return res, jac
 
@@ -215,7 +213,7 @@ class _Problem:
             if cones:
                 geo, f_O = self.objects[arm].geometry, self.force_E[arm][poke] @ R_T.T
                 if self.config.refine_cone == "smooth":
-                    beyond = geo.smooth_cone_violation(c_O, f_O, cone)[0]
+                    beyond = geo.smooth_cone_violation(c_O, f_O, cone, derivatives=False)[0]
                 else:
                     beyond = geo.cone_violation(c_O, f_O, cone)[0]
                 out[:, 6 + k] = beyond / self.angle_sigma[arm][poke]

@@ -194,7 +194,11 @@ MISS_CM = 0.3
 
 
 def _search_summary(records: list[dict]) -> dict | None:
-    """How many misses a perfect global search of the same likelihood would have avoided (records' ``search``)."""
+    """How many misses the pokes themselves rule out: the truth fits them better (records' ``search``).
+
+    ``truth_start_trans_cm`` is where the refinement started at the truth ended, on average: a local
+    refinement, so it stays near the truth and says nothing of what a perfect search would reach.
+    """
     rows = [r for r in records if r.get("search")]
     if not rows:
         return None

@@ -122,11 +122,10 @@ class ClosedLoop:
                 for arm in ARMS}
 
 
-def _bound(estimator: MultiScope, state, truth, config: EstimatorConfig) -> dict | None:
+def _bound(estimator: MultiScope, observations: list, truth, config: EstimatorConfig) -> dict | None:
     """The Cramér–Rao bound on both poses from the pokes the estimator used (scoring only: it reads the truth)."""
     from multiscope.estimator.bounds import bound_summary, pose_crlb
 
-    observations = [m.observation for m in state.memory if m.observation is not None]
     if not observations:
         return None
     idx = [ob.action for ob in observations]
@@ -285,7 +284,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
         initial = estimator.initial_poses
         state = estimator.state
     t_end = time.perf_counter()
-    bound = _bound(estimator, state, truth, config)
+    observations_used = [m.observation for m in state.memory if m.observation is not None]  # the pokes the estimate used
+    bound = _bound(estimator, observations_used, truth, config)
     steps.sort(key=lambda step: step["action"])
     truth_poses = {arm: np.asarray(truth.poses[arm], dtype=float) for arm in ARMS}
     if last[0] is None:
@@ -297,8 +297,8 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
     final = {arm: {k: steps[-1][arm][k] for k in ("estimate", "spread", "trans_err_cm", "rot_err_deg")} for arm in ARMS}
     # The bolt task with the final tool estimate (paper Sec. IV-D); None for a tool without a jaw.
     task = task_for_trial(models["tool"], np.asarray(final["tool"]["estimate"]), truth_poses["tool"])
-    search = search_gap(estimator.objects, [m.observation for m in state.memory if m.observation is not None],
-                        truth.poses, {arm: np.asarray(final[arm]["estimate"]) for arm in ARMS}, config)
+    final_poses = {arm: np.asarray(final[arm]["estimate"]) for arm in ARMS}
+    search = search_gap(estimator.objects, observations_used, truth.poses, final_poses, config)
     return {
         "format": TRIAL_FORMAT,
         "version": TRIAL_VERSION,
