@@ -197,6 +197,26 @@ class EstimatorConfig:
     refine_restarts: _integer(ge=1, le=100) = 9  # starts per object, turned about its contact over the prior
     refine_prior_starts: _integer(ge=0, le=100) = 4  # extra starts drawn from the prior box (a short budget each)
 
+    # --- the joint search (estimator/joint_search.py) ---------------------------
+    # A cross-entropy search over both poses against every poke at once; its best distinct pairs
+    # join the refinement's starts (the lowest refined cost still wins). See docs/estimator.md.
+    joint_search: Flag = True
+    joint_search_from: _integer(ge=1, le=1000) = 2  # the first poke count it runs at (one poke leaves a valley)
+    joint_search_candidates: _integer(ge=10, le=MAX_PARTICLES) = 400  # pose pairs per iteration
+    joint_search_iterations: _integer(ge=1, le=200) = 15
+    joint_search_elite_fraction: _number(ge=0.01, le=0.5) = 0.1  # kept each iteration; the rest redrawn around them
+    # The redraw's standard deviation, as a fraction of the prior half-widths, at the first and
+    # the last iteration (geometric in between).
+    joint_search_spread_first: _number(gt=0, le=2) = 0.25
+    joint_search_spread_last: _number(gt=0, le=2) = 0.08
+    joint_search_modes: _integer(ge=1, le=20) = 4  # distinct pairs handed to the refinement
+    # A joint mode replaces the filter's refined best only when its whitened cost is lower by this much
+    # (1 = a likelihood ratio of e): where the pokes leave a valley, the filter's modes choose.
+    joint_search_margin: NonNegative = 1.0
+    joint_search_sample_spacing: _number(ge=0.0005, le=0.02) = 0.003  # m, the probe samples tried as contacts
+    joint_search_line_shortlist: _integer(ge=1, le=10000) = 96  # samples nearest both lines, per poke and pair
+    joint_search_penetration_weight: NonNegative = 2.0  # per probe point and 0.5 mm inside the tool
+
     # --- model constants: CLP motion, CLP seeds, the grasp rule's point grids ---
     # CPFGrasp's motion model: a resampled CLP stays (clp_stay_fraction), moves to a surface
     # neighbour within clp_motion_radius (clp_neighbour_fraction), or else jumps to a random
@@ -317,6 +337,9 @@ def _check_relations(config: EstimatorConfig, where: str) -> None:
         if last > first:
             raise ConfigError(f"{where}: noise_final[{i}] = {last!r} is larger than noise_initial[{i}] = {first!r}: "
                               "the noise shrinks over an action, from noise_initial to noise_final")
+    if config.joint_search_spread_last > config.joint_search_spread_first:
+        raise ConfigError(f"{where}: joint_search_spread_last = {config.joint_search_spread_last!r} is larger than "
+                          f"joint_search_spread_first = {config.joint_search_spread_first!r}: the search narrows")
     if config.clp_stay_fraction + config.clp_neighbour_fraction > 1.0:
         raise ConfigError(f"{where}: clp_stay_fraction + clp_neighbour_fraction = "
                           f"{config.clp_stay_fraction!r} + {config.clp_neighbour_fraction!r} is more than 1 "

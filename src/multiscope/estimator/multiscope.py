@@ -24,7 +24,7 @@ prior draws), :meth:`~MultiScope.weigh` (CPFGrasp and the pair losses),
 :func:`consistency_check` (the contact cloud and memory dropout),
 :meth:`~MultiScope.resample` (elites kept, the rest drawn and perturbed),
 :meth:`~MultiScope.estimate`, :func:`carry` (the top pairs for the next action) and
-:meth:`~MultiScope.refine_estimate` (the joint refinement and its covariance).
+:meth:`~MultiScope.refine_estimate` (the joint search, the joint refinement and its covariance).
 
 The estimator reads observations only (an :class:`~multiscope.episode.Episode`)
 and never imports the simulator.
@@ -45,6 +45,7 @@ from multiscope.estimator import cpfgrasp as cpf
 from multiscope.estimator import losses as L
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
+from multiscope.estimator.joint_search import joint_search
 from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.refine import Refinement, refine
 from multiscope.estimator.resampling import elite_resample, weights_from_scores
@@ -578,6 +579,7 @@ class MultiScope:
                 carried_poses[arm] = carried_poses[arm].copy()
                 carried_poses[arm][-1] = best.poses[arm]
         self._timed("refine", t0)
+        self.timers["refine"] -= self.timers.get("joint_search", 0.0)  # timed on its own
         estimate.stage_s = dict(self.timers)
         estimate.runtime_s = time.perf_counter() - t_action
         return carried_poses
@@ -620,8 +622,9 @@ class MultiScope:
         """The lowest-cost refinement (:mod:`multiscope.estimator.refine`) that is a valid grasp, and every
         valid refinement tried (the belief's mixture, :func:`mixture_covariance`).
 
-        Starts: the filter's ``modes`` and the ``previous`` action's estimate (which explained
-        every earlier poke). When even the best leaves a poke unexplained (a whitened residual
+        Starts: the filter's ``modes``, the joint search's (:mod:`multiscope.estimator.joint_search`;
+        one replaces the best only when lower in cost by ``joint_search_margin``) and the
+        ``previous`` action's estimate (which explained every earlier poke). When even the best leaves a poke unexplained (a whitened residual
         beyond ``refine_restart_residual``), the best and the previous estimate are restarted
         along the direction the pokes see least: each object turned about its own contact
         with the other (the probe about its tip), over its prior's range.
@@ -629,18 +632,33 @@ class MultiScope:
         best = None
         results: list[Refinement] = []
 
-        def consider(start: dict, budget: int | None = None, candidate: bool = True) -> Refinement | None:
+        def consider(start: dict, budget: int | None = None, candidate: bool = True,
+                     margin: float = 0.0) -> Refinement | None:
             nonlocal best
             result = refine(self.objects, observations, start, self.config, max_evaluations=budget)
             if result is None or not all(self._valid(arm, result.poses[arm][None])[0] for arm in ARMS):
                 return None
             results.append(result)
-            if candidate and (best is None or result.cost < best.cost):
+            if candidate and (best is None or result.cost < best.cost - margin):
                 best = result
             return result
 
         for start in modes:
             consider(start)
+        c = self.config
+        if c.joint_search and len(observations) >= c.joint_search_from:
+            # The filter's modes are where its sequential search went; the joint search looks for
+            # the poses that fit every poke at once, and its modes compete on the same cost.
+            # Its own stream (seed, poke count, 1), as the prior starts below.
+            t0 = time.perf_counter()
+            starts = list(modes) + ([previous] if previous is not None else [])
+            found = joint_search(self.objects, observations, c, np.random.default_rng([c.seed, len(observations), 1]),
+                                 starts, lambda arm, n, rng: self.sample_prior(arm, n, rng), self._valid)
+            self._timed("joint_search", t0)
+            # Where the pokes leave a valley, the filter's modes (which weigh the memory and the
+            # pair losses too) choose: a joint mode wins only by a clear margin in cost.
+            for start in found:
+                consider(start, margin=c.joint_search_margin)
         # A few starts from anywhere in the prior: where the pokes so far leave a curved valley
         # (one poke fixes little), they land along it, and the reported covariance spans it. They
         # widen the belief only: where the pokes leave the poses ambiguous, the filter's modes

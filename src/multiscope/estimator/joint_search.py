@@ -1,0 +1,256 @@
+"""The global search over both poses against every poke at once (cross-entropy on a profile cost).
+
+The particle filter takes the pokes one at a time: each action's SCOPE steps resample
+around the pairs the earlier actions left, so under sensor noise it keeps the answer
+of the pokes it saw first, and the joint refinement can only polish the modes it is
+handed (its basin is a few millimetres wide: the cones and the surfaces change in
+steps between facets). Measured on recorded honest pokes, in most noisy misses the
+pokes fit the true poses better than the estimate (docs/estimator.md, "The global
+search"). This stage searches the six pose numbers directly against the joint cost of
+every poke so far, and hands its best distinct modes to the refinement as starts.
+
+**The profile cost** of a candidate pair of poses is what is left of the refinement's
+whitened cost (:class:`multiscope.estimator.refine._Problem`) when each poke's contact
+is chosen at its best, cheaply:
+
+1. every contact is a sample of the probe's surface (the probe pokes; its samples are
+   thinned to ``joint_search_sample_spacing``); the ``joint_search_line_shortlist``
+   samples nearest both arms' measured lines of action (whitened by each line's
+   spread) are kept, without placing every sample in the world: a sample's line rows
+   are a 4 x 3 matrix per candidate times the sample;
+2. for those, the tool's signed distance; the ``CONTACT_SHORTLIST`` best by lines and
+   surface are each slid by one linear least-squares step (both lines, both surfaces
+   linearised, the step held to :data:`SLIDE_SIGMA`), which takes the samples' spacing out;
+3. at each slid contact, exactly: both lines and both surfaces; at the ``CONE_SHORTLIST``
+   best, both friction cones too (the configured ``refine_cone``); the one with the lowest
+   cost is the poke's contact;
+4. each poke's cost through the refinement's soft-L1 loss, summed over the pokes, plus
+   a penalty for probe points inside the tool at any poke.
+
+**The search** is the cross-entropy method: ``joint_search_candidates`` pairs (the
+starts given, the rest drawn from the prior box), then per iteration the best
+``joint_search_elite_fraction`` are kept and the rest redrawn around them with a
+Gaussian whose spread shrinks from ``joint_search_spread_first`` to ``_last`` of the prior
+half-widths. Its best distinct pairs are the modes.
+
+Written here rather than with a library optimiser because the cost is evaluated for
+hundreds of candidates at once (numpy over candidates x samples x pokes), which is
+what makes the search fast; scipy's global optimisers evaluate one point at a time.
+
+Nothing here reads a true pose: it sees the same observations as the filter.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from multiscope.arms import ARMS
+from multiscope.estimator.refine import _Problem
+from multiscope.transforms import rot_y
+
+#: Slid contacts per poke and candidate (of the line shortlist, by lines and the tool's surface).
+CONTACT_SHORTLIST = 8
+#: Of those, the best by lines and surfaces whose friction cones are tested (the costly part).
+CONE_SHORTLIST = 3
+#: m, how far the linear step may slide a contact (a Gaussian pull of this width keeps it local).
+SLIDE_SIGMA = 0.002
+#: m, a probe point deeper in the tool than this counts as penetrating (one unit per this depth beyond).
+PENETRATION_TOLERANCE = 0.0005
+#: Probe points tested for penetration (evenly thinned from its samples).
+PENETRATION_POINTS = 120
+#: Modes apart by more than this (m, m, rad) in either object are distinct.
+MODE_SEPARATION = np.array([0.003, 0.003, np.deg2rad(3.0)])
+
+
+def _translation(poses: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` poses ``[x, z, theta]`` -> ``(K, 3)`` their translations in E."""
+    return np.stack([poses[:, 0], np.zeros(len(poses)), poses[:, 1]], axis=1)
+
+
+def _rotate(R: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``R (K, 3, 3)`` applied to each of ``points (K, P, 3)`` (a batched matmul: faster than einsum here)."""
+    return np.matmul(points, np.swapaxes(R, 1, 2))
+
+
+class PokeProfile:
+    """The profile cost of candidate pose pairs against every poke (see the module docstring).
+
+    Args:
+        objects: arm -> :class:`~multiscope.estimator.multiscope.ObjectSetup`.
+        observations: the :class:`~multiscope.estimator.observations.ActionObservation` s so far.
+        config: the :class:`~multiscope.estimator.config.EstimatorConfig`.
+    """
+
+    def __init__(self, objects: dict, observations: list, config):
+        self.objects, self.config = objects, config
+        self.lines = _Problem(objects, observations, config)  # lines, their spreads, forces, frames
+        self.n = len(observations)
+        geo = objects["probe"].geometry
+        cells = np.floor(geo.points_O / config.joint_search_sample_spacing).astype(np.int64)
+        keep = np.sort(np.unique(cells, axis=0, return_index=True)[1])
+        self.samples, self.normals = geo.points_O[keep], geo.normals_O[keep]
+        self.probe_points = geo.points_O[::max(1, len(geo.points_O) // PENETRATION_POINTS)]
+
+    def cost(self, poses: dict[str, np.ndarray], contacts: bool = False):
+        """``(K,)`` the profile cost of the pairs ``poses`` (arm -> ``(K, 3)``); with ``contacts``, also each
+        poke's chosen contact, ``(n, K, 3)`` in W."""
+        c, lines = self.config, self.lines
+        K = len(poses["tool"])
+        sigma_s = c.refine_surface_sigma
+        R_p = rot_y(poses["probe"][:, 2])
+        t_p = _translation(poses["probe"])
+        R_t_T = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2)
+        t_t = _translation(poses["tool"])
+        rows = np.arange(K)[:, None]
+        total = np.zeros(K)
+        chosen = np.empty((self.n, K, 3))
+        for i in range(self.n):
+            W_R_Ep, W_t_Ep = lines.E_R_W["probe"][i].T, lines.E_t_W["probe"][i]
+            B = self._line_matrix(i)
+            line_rows = self.line_rows(R_p, t_p, i)
+            line_cost = np.einsum("krp,krp->kp", line_rows, line_rows)
+            L = min(c.joint_search_line_shortlist, line_cost.shape[1])
+            near = np.argpartition(line_cost, L - 1, axis=1)[:, :L]
+            line_cost = line_cost[rows, near]
+            points_W = _rotate(R_p, self.samples[near]) + t_p[:, None]
+            points_W = points_W @ W_R_Ep.T + W_t_Ep
+            normals_W = _rotate(R_p, self.normals[near]) @ W_R_Ep.T
+            # 2. The tool's surface there; the best few slid by one linear step.
+            E_R_Wt, W_t_Et = lines.E_R_W["tool"][i], lines.E_t_W["tool"][i]
+            tool_O = _rotate(R_t_T, (points_W - W_t_Et) @ E_R_Wt.T - t_t[:, None])
+            distance = self.objects["tool"].geometry.sdf(tool_O.reshape(-1, 3))[0].reshape(K, L)
+            m = min(CONTACT_SHORTLIST, L)
+            best = np.argpartition(line_cost + (distance / sigma_s) ** 2, m - 1, axis=1)[:, :m]
+            q, n_W = points_W[rows, best], normals_W[rows, best]
+            d_t, grad_O = self.objects["tool"].geometry.sdf(tool_O[rows, best].reshape(-1, 3))
+            grad_W = _rotate(np.swapaxes(R_t_T, 1, 2), grad_O.reshape(K, m, 3)) @ E_R_Wt  # R_t grad, then to W
+            J = np.concatenate([np.broadcast_to(B, (K, m, 4, 3)), grad_W[:, :, None] / sigma_s,
+                                n_W[:, :, None] / sigma_s], axis=2)  # (K, m, 6, 3)
+            r0 = np.concatenate([q @ B.T - self._line_offset(i),
+                                 d_t.reshape(K, m, 1) / sigma_s, np.zeros((K, m, 1))], axis=2)
+            H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / SLIDE_SIGMA**2
+            step = -np.linalg.solve(H, np.einsum("kmri,kmr->kmi", J, r0)[..., None])[..., 0]
+            slid = (q + step).reshape(K * m, 3)
+            line_res = slid @ B.T - self._line_offset(i)
+            poke_cost = 0.5 * np.sum(line_res**2, axis=1).reshape(K, m)
+            # 3. At each slid contact, exactly: both surfaces; then both friction cones at the
+            # CONE_SHORTLIST best. The best is the poke's contact. (Exact, not the linear step's
+            # prediction: at an edge the step's tangent plane runs off the object.)
+            frames = {"tool": (R_t_T, t_t), "probe": (np.swapaxes(R_p, 1, 2), t_p)}
+            slid_O = {}
+            for arm, (R_T, t) in frames.items():
+                local = ((slid - lines.E_t_W[arm][i]) @ lines.E_R_W[arm][i].T).reshape(K, m, 3) - t[:, None]
+                slid_O[arm] = _rotate(R_T, local)
+                distance = self.objects[arm].geometry.sdf(slid_O[arm].reshape(-1, 3))[0].reshape(K, m)
+                poke_cost = poke_cost + 0.5 * (distance / sigma_s) ** 2
+            n_cone = min(CONE_SHORTLIST, m)
+            top = np.argpartition(poke_cost, n_cone - 1, axis=1)[:, :n_cone]  # (K, n_cone)
+            poke_cost = poke_cost[rows, top]
+            for arm, (R_T, _) in frames.items():
+                contact_O = slid_O[arm][rows, top].reshape(-1, 3)
+                force_O = np.repeat(R_T @ lines.force_E[arm][i], n_cone, axis=0)
+                geo = self.objects[arm].geometry
+                if c.refine_cone == "smooth":
+                    beyond = geo.smooth_cone_violation(contact_O, force_O, np.arctan(c.mu), derivatives=False)[0]
+                else:
+                    beyond = geo.cone_violation(contact_O, force_O, np.arctan(c.mu))[0]
+                poke_cost = poke_cost + 0.5 * (beyond.reshape(K, n_cone) / lines.angle_sigma[arm][i]) ** 2
+            pick = np.argmin(poke_cost, axis=1)
+            contact = slid.reshape(K, m, 3)[rows[:, 0], top[rows[:, 0], pick]]
+            poke_cost = poke_cost[rows[:, 0], pick]
+            # 4. The refinement's soft-L1 loss, here on each poke's cost: f^2 (sqrt(1 + 2 cost / f^2) - 1), so a
+            # poke that no pose explains pulls with a bounded force.
+            f2 = c.refine_robust_scale**2
+            total += f2 * (np.sqrt(1.0 + 2.0 * poke_cost / f2) - 1.0)
+            chosen[i] = contact
+        total += c.joint_search_penetration_weight * self.penetration(poses)
+        return (total, chosen) if contacts else total
+
+    def _line_matrix(self, i: int) -> np.ndarray:
+        """``(4, 3)``: both arms' line bases at poke ``i``, each row over its line's spread."""
+        lines = self.lines
+        return np.concatenate([lines.line_basis[arm][i] / lines.line_sigma[arm][i] for arm in ARMS])
+
+    def _line_offset(self, i: int) -> np.ndarray:
+        """``(4,)``: ``_line_matrix(i)`` times each line's point (so a W point's rows are ``B p - offset``)."""
+        lines = self.lines
+        return np.concatenate([lines.line_basis[arm][i] @ lines.line_point[arm][i] / lines.line_sigma[arm][i]
+                               for arm in ARMS])
+
+    def line_rows(self, R_p: np.ndarray, t_p: np.ndarray, i: int) -> np.ndarray:
+        """``(K, 4, P)`` both lines' whitened rows (as the refinement's) of every probe sample at poke ``i``, for
+        probe rotations ``R_p (K, 3, 3)`` and translations ``t_p (K, 3)``.
+
+        ``B (W_R_E (R_p p + t_p) + W_t_E) - offset = M_k p + b_k``: one ``4 x 3`` matrix per candidate
+        times the samples, without placing every sample in the world.
+        """
+        W_R_E, W_t_E = self.lines.E_R_W["probe"][i].T, self.lines.E_t_W["probe"][i]
+        B = self._line_matrix(i)
+        M = np.einsum("rj,jl,klm->krm", B, W_R_E, R_p)
+        b = t_p @ (B @ W_R_E).T + (B @ W_t_E - self._line_offset(i))
+        return M @ self.samples.T + b[:, :, None]
+
+    def penetration(self, poses: dict[str, np.ndarray]) -> np.ndarray:
+        """``(K,)`` the probe's points inside the tool, summed over pokes, in units of
+        :data:`PENETRATION_TOLERANCE` beyond it."""
+        lines = self.lines
+        K = len(poses["tool"])
+        R_p, t_p = rot_y(poses["probe"][:, 2]), _translation(poses["probe"])
+        R_t_T, t_t = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2), _translation(poses["tool"])
+        out = np.zeros(K)
+        for i in range(self.n):
+            # tool O <- probe O: R_t^T (C (R_p p + t_p) + s - t_t), C = E_R_Wt W_R_Ep, s = E_R_Wt (W_t_Ep - W_t_Et)
+            C = lines.E_R_W["tool"][i] @ lines.E_R_W["probe"][i].T
+            s = lines.E_R_W["tool"][i] @ (lines.E_t_W["probe"][i] - lines.E_t_W["tool"][i])
+            shift = np.einsum("kij,kj->ki", R_t_T, t_p @ C.T + s - t_t)
+            points = np.swapaxes(R_t_T @ C @ R_p @ self.probe_points.T, 1, 2) + shift[:, None]
+            depth = -self.objects["tool"].geometry.sdf(points.reshape(-1, 3))[0].reshape(K, -1)
+            out += np.sum(np.maximum(depth - PENETRATION_TOLERANCE, 0.0), axis=1) / PENETRATION_TOLERANCE
+        return out
+
+
+def joint_search(objects: dict, observations: list, config, rng: np.random.Generator,
+                 starts: list[dict[str, np.ndarray]], sample_prior: Callable[[str, int, np.random.Generator], np.ndarray],
+                 valid: Callable[[str, np.ndarray], np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """The best distinct pose pairs (arm -> ``(3,)``) of a cross-entropy search on :class:`PokeProfile`, best first.
+
+    Args:
+        starts: pairs to include in the first population (the filter's modes, the last estimate).
+        sample_prior: ``(arm, n, rng) -> (n, 3)`` grasp-valid draws from the arm's prior box.
+        valid: ``(arm, (n, 3)) -> (n,)`` whether each pose is a valid grasp (an invalid draw keeps its parent).
+    Returns:
+        At most ``config.joint_search_modes`` pairs, apart by :data:`MODE_SEPARATION` in either object.
+    """
+    if not observations:
+        return []
+    c = config
+    profile = PokeProfile(objects, observations, c)
+    K = c.joint_search_candidates
+    starts = starts[:K]
+    half = {arm: objects[arm].prior.half_widths for arm in ARMS}
+    population = {arm: np.concatenate([np.array([s[arm] for s in starts]).reshape(-1, 3),
+                                       sample_prior(arm, K - len(starts), rng)]) for arm in ARMS}
+    n_elite = max(1, int(round(c.joint_search_elite_fraction * K)))
+    first, last = c.joint_search_spread_first, c.joint_search_spread_last
+    for it in range(c.joint_search_iterations):
+        order = np.argsort(profile.cost(population), kind="stable")
+        elite = {arm: population[arm][order[:n_elite]] for arm in ARMS}
+        spread = first * (last / first) ** (it / max(1, c.joint_search_iterations - 1))
+        parents = rng.integers(0, n_elite, K - n_elite)
+        population = {}
+        for arm in ARMS:
+            p = elite[arm][parents]
+            moved = np.clip(p + rng.normal(size=p.shape) * half[arm] * spread, -half[arm], half[arm])
+            moved = np.where(valid(arm, moved)[:, None], moved, p)
+            population[arm] = np.concatenate([elite[arm], moved])
+    order = np.argsort(profile.cost(population), kind="stable")
+    modes: list[dict[str, np.ndarray]] = []
+    for j in order:
+        pair = {arm: population[arm][j].copy() for arm in ARMS}
+        if all(max(np.max(np.abs(pair[arm] - m[arm]) / MODE_SEPARATION) for arm in ARMS) > 1.0 for m in modes):
+            modes.append(pair)
+            if len(modes) >= c.joint_search_modes:
+                break
+    return modes

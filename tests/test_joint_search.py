@@ -1,0 +1,144 @@
+"""The joint search (multiscope.estimator.joint_search) on simulated wrench episodes, nominal aim."""
+
+import numpy as np
+import pytest
+
+from multiscope.arms import ARMS
+from multiscope.estimator.api import object_setup
+from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.joint_search import PokeProfile, joint_search
+from multiscope.estimator.multiscope import MultiScope
+from multiscope.estimator.observations import observations_from_episode
+from multiscope.estimator.refine import _Problem, refine
+from multiscope.models import load_model
+from multiscope.prior import DEFAULT_PRIOR
+from multiscope.transforms import rot_y
+
+TRUTH = {"tool": np.array([0.008, -0.006, np.deg2rad(6.0)]), "probe": np.array([0.003, 0.004, np.deg2rad(-4.0)])}
+
+
+def _episode(noise: float):
+    """Five named pokes aimed at the nominal poses (never the truth), the estimator's objects and observations."""
+    pytest.importorskip("pybullet")
+    from multiscope.sim.simulate import simulate_episode
+
+    models = {"tool": load_model("wrench"), "probe": load_model("probe")}
+    episode, truth = simulate_episode(models["tool"], models["probe"], tool_offset=TRUTH["tool"],
+                                      probe_offset=TRUTH["probe"], aim="nominal", noise=noise, seed=3)
+    assert [a["contact"] for a in truth.actions] == ["tool"] * 5
+    config = EstimatorConfig(seed=3)
+    objects = {arm: object_setup(models[arm], models[arm].grasp_width, config, DEFAULT_PRIOR[arm]) for arm in ARMS}
+    observations = observations_from_episode(episode, config)
+    assert len(observations) == 5
+    return objects, observations, truth, config
+
+
+@pytest.fixture(scope="module")
+def noiseless():
+    return _episode(0.0)
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return _episode(0.05)
+
+
+def _search(objects, observations, config, seed=0):
+    estimator = MultiScope(objects, config)
+    return joint_search(objects, observations, config, np.random.default_rng(seed), [],
+                        lambda arm, n, rng: estimator.sample_prior(arm, n, rng), estimator._valid)
+
+
+def _apart(a, b):
+    """Per arm: translation apart (mm) and rotation apart (deg)."""
+    return {arm: (1000 * float(np.linalg.norm(a[arm][:2] - b[arm][:2])), float(np.rad2deg(abs(a[arm][2] - b[arm][2]))))
+            for arm in ARMS}
+
+
+def test_line_rows_match_the_refinements_residuals_at_the_probes_samples(noiseless):
+    """The 4 x 3 shortcut against the refinement's own line residuals of the same points placed in W."""
+    objects, observations, _, config = noiseless
+    profile = PokeProfile(objects, observations, config)
+    problem = _Problem(objects, observations, config)
+    rng = np.random.default_rng(1)
+    probe = np.stack([rng.uniform(-1, 1, 3) * DEFAULT_PRIOR["probe"].half_widths for _ in range(3)])
+    R_p = rot_y(probe[:, 2])
+    t_p = np.stack([probe[:, 0], np.zeros(3), probe[:, 1]], axis=1)
+    for i in (0, 4):
+        rows = profile.line_rows(R_p, t_p, i)  # (3, 4, P)
+        for k in range(3):
+            W_T_E = observations[i].W_T_E["probe"]
+            points_W = (profile.samples @ R_p[k].T + t_p[k]) @ W_T_E[:3, :3].T + W_T_E[:3, 3]
+            poses = {"tool": TRUTH["tool"], "probe": probe[k]}
+            reference = problem.point_residuals(poses, points_W, np.full(len(points_W), i), cones=False)[:, :4]
+            np.testing.assert_allclose(rows[k].T, reference, rtol=1e-9, atol=1e-9)
+
+
+def test_profile_contacts_at_the_truth_lie_on_the_true_contacts_and_the_truth_costs_least(noiseless):
+    objects, observations, truth, config = noiseless
+    profile = PokeProfile(objects, observations, config)
+    poses = {arm: TRUTH[arm][None] for arm in ARMS}
+    cost, contacts = profile.cost(poses, contacts=True)
+    apart = np.linalg.norm(contacts[:, 0] - truth.contact_points_W, axis=1)
+    assert apart.max() < 0.002, apart  # m: the probe's samples are 3 mm apart; the slide closes most of it
+    # Each pose moved off the truth by 4 mm or 4 deg costs more, by a margin.
+    for arm in ARMS:
+        for axis, step in ((0, 0.004), (1, 0.004), (2, np.deg2rad(4.0))):
+            for sign in (-1, 1):
+                moved = {a: TRUTH[a][None].copy() for a in ARMS}
+                moved[arm][0, axis] += sign * step
+                assert profile.cost(moved)[0] > cost[0] + 10.0, (arm, axis, sign)
+
+
+def test_penetration_is_zero_at_the_truth_and_counts_a_probe_pushed_into_the_tool(noiseless):
+    objects, observations, _, config = noiseless
+    profile = PokeProfile(objects, observations, config)
+    assert profile.penetration({arm: TRUTH[arm][None] for arm in ARMS})[0] == 0.0
+    # The probe moved 6 mm further along the first poke's force on the tool (W), which points into the tool.
+    ob = observations[0]
+    push_W = ob.W_T_E["tool"][:3, :3] @ ob.wrench["tool"][:3]
+    push_W = 0.006 * push_W / np.linalg.norm(push_W)
+    push_Ep = ob.W_T_E["probe"][:3, :3].T @ push_W
+    pushed = {"tool": TRUTH["tool"][None], "probe": (TRUTH["probe"] + [push_Ep[0], push_Ep[2], 0.0])[None]}
+    assert profile.penetration(pushed)[0] > 5.0
+
+
+def test_the_search_from_the_prior_alone_finds_the_truth_without_noise(noiseless):
+    """Its modes, each refined, the lowest cost kept (as the estimator does): at the truth. The profile
+    ranks the modes only roughly, so the first need not be the one."""
+    objects, observations, _, config = noiseless
+    modes = _search(objects, observations, config)
+    assert 2 <= len(modes) <= config.joint_search_modes
+    best = min((refine(objects, observations, m, config) for m in modes), key=lambda r: r.cost)
+    assert best.cost < 0.1
+    found = _apart(best.poses, TRUTH)
+    assert all(mm < 1.5 and deg < 1.0 for mm, deg in found.values()), found
+    # Started from the prior alone, the refinement does not get there.
+    rng = np.random.default_rng(0)
+    box = {arm: DEFAULT_PRIOR[arm].half_widths for arm in ARMS}
+    alone = [refine(objects, observations, {arm: rng.uniform(-1, 1, 3) * box[arm] for arm in ARMS}, config)
+             for _ in range(len(modes))]
+    assert min(r.cost for r in alone) > 10 * best.cost + 1.0
+
+
+def test_under_noise_its_modes_refine_to_a_fit_as_good_as_the_truths(noisy):
+    """The search gap closed: the best refined mode fits the 5 % noise pokes no worse than the truth's refinement."""
+    objects, observations, _, config = noisy
+    modes = _search(objects, observations, config)
+    best = min((refine(objects, observations, m, config) for m in modes), key=lambda r: r.cost)
+    at_truth = refine(objects, observations, TRUTH, config)
+    assert best.cost <= at_truth.cost + 1.0, (best.cost, at_truth.cost)
+    found = _apart(best.poses, TRUTH)
+    # These nominal pokes leave the probe's turn about its tip loosely pinned: a fit as good lies ~5 mm away.
+    assert found["tool"][0] < 3.0 and found["probe"][0] < 6.0, found
+
+
+def test_the_same_seed_gives_the_same_modes_and_another_seed_other_draws(noiseless):
+    objects, observations, _, config = noiseless
+    a, b = _search(objects, observations, config, 5), _search(objects, observations, config, 5)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for arm in ARMS:
+            np.testing.assert_array_equal(x[arm], y[arm])
+    c = _search(objects, observations, config, 6)
+    assert any(not np.array_equal(x[arm], y[arm]) for x, y in zip(a, c) for arm in ARMS)
