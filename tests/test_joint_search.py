@@ -142,3 +142,22 @@ def test_the_same_seed_gives_the_same_modes_and_another_seed_other_draws(noisele
             np.testing.assert_array_equal(x[arm], y[arm])
     c = _search(objects, observations, config, 6)
     assert any(not np.array_equal(x[arm], y[arm]) for x, y in zip(a, c) for arm in ARMS)
+
+
+def test_a_joint_mode_replaces_the_filters_best_only_by_the_margin(noiseless):
+    """The estimator's rule (MultiScope._refine): a poor filter mode is replaced by the search's, unless the
+    margin asks for more than the gain; the search's refinements join the belief's mixture either way."""
+    import dataclasses
+
+    objects, observations, _, config = noiseless
+    poor = {"tool": np.array([-0.015, 0.015, np.deg2rad(-12.0)]), "probe": np.array([-0.008, -0.008, np.deg2rad(8.0)])}
+    quiet = dataclasses.replace(config, refine_prior_starts=0, refine_restart_residual=1e5)  # no restarts
+    alone, _ = MultiScope(objects, dataclasses.replace(quiet, joint_search=False))._refine(observations, [poor])
+    best, results = MultiScope(objects, quiet)._refine(observations, [poor])
+    assert best.cost < alone.cost - config.joint_search_margin
+    assert all(mm < 1.5 for mm, _ in _apart(best.poses, TRUTH).values()), _apart(best.poses, TRUTH)
+    assert max(mm for mm, _ in _apart(alone.poses, TRUTH).values()) > 3.0
+    strict = dataclasses.replace(quiet, joint_search_margin=alone.cost - best.cost + 1.0)
+    kept, mixture = MultiScope(objects, strict)._refine(observations, [poor])
+    np.testing.assert_allclose(kept.cost, alone.cost)
+    assert len(mixture) > 1 and min(r.cost for r in mixture) < kept.cost

@@ -21,14 +21,20 @@ from multiscope import files
 
 
 def git_commit() -> str:
-    """The checkout's commit the package runs from (``-dirty`` with uncommitted changes), or why not known."""
+    """The checkout's commit the package runs from (``-dirty`` with uncommitted changes to the package's
+    own source), or why not known.
+
+    Only the package's files count: a reproduction writes into ``docs/results/`` of the same
+    checkout, and those changes are its output, not the code that made it.
+    """
     here = Path(__file__).resolve().parent
+    package = here.parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return "unknown (not run from a git checkout)"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", str(package)],
+                               cwd=here, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return "unknown (git not available)"
     return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
