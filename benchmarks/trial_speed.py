@@ -51,9 +51,12 @@ def time_trial(config: EstimatorConfig, actions: int | str = "named") -> dict:
         for name, seconds in step.get("stage_s", {}).items():
             stages[name] = stages.get(name, 0.0) + seconds
     refine_s = stages.get("refine", 0.0)
+    search_s = stages.get("joint_search", 0.0)
     return {"total_s": record["runtime_s"], "simulate_s": record["timing_s"]["simulate"],
-            "estimate_s": record["timing_s"]["estimate"], "refine_s": refine_s, "stages": stages,
-            "per_scope_step_s": (record["timing_s"]["estimate"] - refine_s) / steps,
+            "estimate_s": record["timing_s"]["estimate"], "refine_s": refine_s, "search_s": search_s,
+            "stages": stages, "updates": len(record["steps"]),
+            # A SCOPE step is the filter's: the refinement and the joint search run once an action, after them.
+            "per_scope_step_s": (record["timing_s"]["estimate"] - refine_s - search_s) / steps,
             "tool_cm": record["final"]["tool"]["trans_err_cm"], "probe_cm": record["final"]["probe"]["trans_err_cm"]}
 
 
@@ -66,8 +69,9 @@ def main() -> None:
     default = time_trial(EstimatorConfig(seed=0))
     print(f"default settings: 5-poke wrench trial, aim estimate, {default['total_s']:.2f} s "
           f"(planning and simulation {default['simulate_s']:.2f} s, estimation {default['estimate_s']:.2f} s "
-          f"of which the joint refinement {default['refine_s']:.2f} s), "
-          f"{1000 * default['per_scope_step_s']:.1f} ms per SCOPE step; final errors tool {default['tool_cm']:.2f} cm, "
+          f"of which the joint search {default['search_s']:.2f} s and the joint refinement {default['refine_s']:.2f} s), "
+          f"{1000 * default['per_scope_step_s']:.1f} ms per SCOPE step, "
+          f"{default['estimate_s'] / default['updates']:.2f} s per update; final errors tool {default['tool_cm']:.2f} cm, "
           f"probe {default['probe_cm']:.2f} cm")
     print("  estimator stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(default["stages"].items())))
     scope = time_trial(EstimatorConfig(seed=0, **SCOPE_SIZES))

@@ -33,9 +33,13 @@ starts given, the rest drawn from the prior box), then per iteration the best
 Gaussian whose spread shrinks from ``joint_search_spread_first`` to ``_last`` of the prior
 half-widths. Its best distinct pairs are the modes.
 
-Written here rather than with a library optimiser because the cost is evaluated for
-hundreds of candidates at once (numpy over candidates x samples x pokes), which is
-what makes the search fast; scipy's global optimisers evaluate one point at a time.
+The cost is evaluated for hundreds of candidates at once (numpy over candidates x
+samples x pokes), which is what makes the search fast. The library alternative is
+``scipy.optimize.differential_evolution(vectorized=True, init=...)``; the
+cross-entropy loop is written here (twenty lines) because its budget is fixed
+(iterations x candidates, so an update's time is known), it narrows around the
+elites at a set rate, and a redraw that is no valid grasp keeps its parent, which
+differential evolution's bound constraints cannot express.
 
 Nothing here reads a true pose: it sees the same observations as the filter.
 """
