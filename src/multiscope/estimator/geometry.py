@@ -199,6 +199,12 @@ class ObjectGeometry:
         d_inward = np.einsum("nk,nkj->nj", p * (b > 0) / sin, normals)
         return np.maximum(B, 0.0), d_point, d_inward
 
+    def cone_excess(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float, smooth: bool) -> np.ndarray:
+        """``(n,)`` rad: :meth:`smooth_cone_violation` (``smooth``) or :meth:`cone_violation`, the value only."""
+        if smooth:
+            return self.smooth_cone_violation(points_O, inward_O, half_angle, derivatives=False)[0]
+        return self.cone_violation(points_O, inward_O, half_angle)[0]
+
     def random_on_same_face(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """For each sample index in ``idx`` (any shape), a uniformly random sample of the same face."""
         face = self.face_of[idx]

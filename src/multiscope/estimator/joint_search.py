@@ -46,7 +46,7 @@ Nothing here reads a true pose: it sees the same observations as the filter.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -96,6 +96,12 @@ class PokeProfile:
         keep = np.sort(np.unique(cells, axis=0, return_index=True)[1])
         self.samples, self.normals = geo.points_O[keep], geo.normals_O[keep]
         self.probe_points = geo.points_O[::max(1, len(geo.points_O) // PENETRATION_POINTS)]
+        # Per poke, both lines' rows: a W point p has whitened rows B p - offset (as the refinement's).
+        lines = self.lines
+        self.line_matrix = [np.concatenate([lines.line_basis[arm][i] / lines.line_sigma[arm][i] for arm in ARMS])
+                            for i in range(self.n)]  # (4, 3) each
+        self.line_offset = [np.concatenate([lines.line_basis[arm][i] @ lines.line_point[arm][i] / lines.line_sigma[arm][i]
+                                            for arm in ARMS]) for i in range(self.n)]  # (4,) each
 
     def cost(self, poses: dict[str, np.ndarray], contacts: bool = False):
         """``(K,)`` the profile cost of the pairs ``poses`` (arm -> ``(K, 3)``); with ``contacts``, also each
@@ -112,7 +118,7 @@ class PokeProfile:
         chosen = np.empty((self.n, K, 3))
         for i in range(self.n):
             W_R_Ep, W_t_Ep = lines.E_R_W["probe"][i].T, lines.E_t_W["probe"][i]
-            B = self._line_matrix(i)
+            B, offset = self.line_matrix[i], self.line_offset[i]
             line_rows = self.line_rows(R_p, t_p, i)
             line_cost = np.einsum("krp,krp->kp", line_rows, line_rows)
             L = min(c.joint_search_line_shortlist, line_cost.shape[1])
@@ -132,12 +138,12 @@ class PokeProfile:
             grad_W = _rotate(np.swapaxes(R_t_T, 1, 2), grad_O.reshape(K, m, 3)) @ E_R_Wt  # R_t grad, then to W
             J = np.concatenate([np.broadcast_to(B, (K, m, 4, 3)), grad_W[:, :, None] / sigma_s,
                                 n_W[:, :, None] / sigma_s], axis=2)  # (K, m, 6, 3)
-            r0 = np.concatenate([q @ B.T - self._line_offset(i),
+            r0 = np.concatenate([q @ B.T - offset,
                                  d_t.reshape(K, m, 1) / sigma_s, np.zeros((K, m, 1))], axis=2)
             H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / SLIDE_SIGMA**2
             step = -np.linalg.solve(H, np.einsum("kmri,kmr->kmi", J, r0)[..., None])[..., 0]
             slid = (q + step).reshape(K * m, 3)
-            line_res = slid @ B.T - self._line_offset(i)
+            line_res = slid @ B.T - offset
             poke_cost = 0.5 * np.sum(line_res**2, axis=1).reshape(K, m)
             # 3. At each slid contact, exactly: both surfaces; then both friction cones at the
             # CONE_SHORTLIST best. The best is the poke's contact. (Exact, not the linear step's
@@ -155,11 +161,8 @@ class PokeProfile:
             for arm, (R_T, _) in frames.items():
                 contact_O = slid_O[arm][rows, top].reshape(-1, 3)
                 force_O = np.repeat(R_T @ lines.force_E[arm][i], n_cone, axis=0)
-                geo = self.objects[arm].geometry
-                if c.refine_cone == "smooth":
-                    beyond = geo.smooth_cone_violation(contact_O, force_O, np.arctan(c.mu), derivatives=False)[0]
-                else:
-                    beyond = geo.cone_violation(contact_O, force_O, np.arctan(c.mu))[0]
+                beyond = self.objects[arm].geometry.cone_excess(contact_O, force_O, np.arctan(c.mu),
+                                                                smooth=c.refine_cone == "smooth")
                 poke_cost = poke_cost + 0.5 * (beyond.reshape(K, n_cone) / lines.angle_sigma[arm][i]) ** 2
             pick = np.argmin(poke_cost, axis=1)
             contact = slid.reshape(K, m, 3)[rows[:, 0], top[rows[:, 0], pick]]
@@ -172,17 +175,6 @@ class PokeProfile:
         total += c.joint_search_penetration_weight * self.penetration(poses)
         return (total, chosen) if contacts else total
 
-    def _line_matrix(self, i: int) -> np.ndarray:
-        """``(4, 3)``: both arms' line bases at poke ``i``, each row over its line's spread."""
-        lines = self.lines
-        return np.concatenate([lines.line_basis[arm][i] / lines.line_sigma[arm][i] for arm in ARMS])
-
-    def _line_offset(self, i: int) -> np.ndarray:
-        """``(4,)``: ``_line_matrix(i)`` times each line's point (so a W point's rows are ``B p - offset``)."""
-        lines = self.lines
-        return np.concatenate([lines.line_basis[arm][i] @ lines.line_point[arm][i] / lines.line_sigma[arm][i]
-                               for arm in ARMS])
-
     def line_rows(self, R_p: np.ndarray, t_p: np.ndarray, i: int) -> np.ndarray:
         """``(K, 4, P)`` both lines' whitened rows (as the refinement's) of every probe sample at poke ``i``, for
         probe rotations ``R_p (K, 3, 3)`` and translations ``t_p (K, 3)``.
@@ -191,9 +183,9 @@ class PokeProfile:
         times the samples, without placing every sample in the world.
         """
         W_R_E, W_t_E = self.lines.E_R_W["probe"][i].T, self.lines.E_t_W["probe"][i]
-        B = self._line_matrix(i)
+        B = self.line_matrix[i]
         M = np.einsum("rj,jl,klm->krm", B, W_R_E, R_p)
-        b = t_p @ (B @ W_R_E).T + (B @ W_t_E - self._line_offset(i))
+        b = t_p @ (B @ W_R_E).T + (B @ W_t_E - self.line_offset[i])
         return M @ self.samples.T + b[:, :, None]
 
     def penetration(self, poses: dict[str, np.ndarray]) -> np.ndarray:
@@ -250,11 +242,16 @@ def joint_search(objects: dict, observations: list, config, rng: np.random.Gener
             moved = np.where(valid(arm, moved)[:, None], moved, p)
             population[arm] = np.concatenate([elite[arm], moved])
     order = np.argsort(profile.cost(population), kind="stable")
+    return distinct_modes(({arm: population[arm][j].copy() for arm in ARMS} for j in order), c.joint_search_modes)
+
+
+def distinct_modes(pairs: Iterable[dict[str, np.ndarray]], k: int) -> list[dict[str, np.ndarray]]:
+    """The first ``k`` of ``pairs`` (best first) that lie apart from every one kept by more than
+    :data:`MODE_SEPARATION` in either object (the filter's modes are chosen the same way)."""
     modes: list[dict[str, np.ndarray]] = []
-    for j in order:
-        pair = {arm: population[arm][j].copy() for arm in ARMS}
+    for pair in pairs:
         if all(max(np.max(np.abs(pair[arm] - m[arm]) / MODE_SEPARATION) for arm in ARMS) > 1.0 for m in modes):
             modes.append(pair)
-            if len(modes) >= c.joint_search_modes:
+            if len(modes) >= k:
                 break
     return modes

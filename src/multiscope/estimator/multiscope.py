@@ -33,6 +33,7 @@ and never imports the simulator.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -45,7 +46,7 @@ from multiscope.estimator import cpfgrasp as cpf
 from multiscope.estimator import losses as L
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.geometry import ObjectGeometry
-from multiscope.estimator.joint_search import joint_search
+from multiscope.estimator.joint_search import distinct_modes, joint_search
 from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.refine import Refinement, refine
 from multiscope.estimator.resampling import elite_resample, weights_from_scores
@@ -605,17 +606,9 @@ class MultiScope:
 
     def _modes(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], k: int) -> list[dict]:
         """Up to ``k`` distinct pairs of the final population, best first (apart by 3 mm or 3 deg in either object)."""
-        scale = np.array([0.003, 0.003, np.deg2rad(3.0)])
-        modes: list[dict] = []
-        for j in np.argsort(score, kind="stable"):
-            if not np.isfinite(score[j]):
-                break
-            pair = {"tool": poses["tool"][ev.pair_t[j]], "probe": poses["probe"][ev.pair_p[j]]}
-            if all(max(np.max(np.abs(pair[arm] - m[arm]) / scale) for arm in ARMS) > 1.0 for m in modes):
-                modes.append(pair)
-                if len(modes) >= k:
-                    break
-        return modes
+        order = itertools.takewhile(lambda j: np.isfinite(score[j]), np.argsort(score, kind="stable"))
+        return distinct_modes(({"tool": poses["tool"][ev.pair_t[j]], "probe": poses["probe"][ev.pair_p[j]]}
+                               for j in order), k)
 
     def _refine(self, observations: list[ActionObservation], modes: list[dict],
                 previous: dict[str, np.ndarray] | None = None) -> tuple[Refinement | None, list[Refinement]]:
@@ -624,7 +617,8 @@ class MultiScope:
 
         Starts: the filter's ``modes``, the joint search's (:mod:`multiscope.estimator.joint_search`;
         one replaces the best only when lower in cost by ``joint_search_margin``) and the
-        ``previous`` action's estimate (which explained every earlier poke). When even the best leaves a poke unexplained (a whitened residual
+        ``previous`` action's estimate (which explained every earlier poke). When even the best
+        leaves a poke unexplained (a whitened residual
         beyond ``refine_restart_residual``), the best and the previous estimate are restarted
         along the direction the pokes see least: each object turned about its own contact
         with the other (the probe about its tip), over its prior's range.

@@ -211,11 +211,8 @@ class _Problem:
                                        / self.line_sigma[arm][poke][:, None])
             out[:, 4 + k] = distance / self.config.refine_surface_sigma
             if cones:
-                geo, f_O = self.objects[arm].geometry, self.force_E[arm][poke] @ R_T.T
-                if self.config.refine_cone == "smooth":
-                    beyond = geo.smooth_cone_violation(c_O, f_O, cone, derivatives=False)[0]
-                else:
-                    beyond = geo.cone_violation(c_O, f_O, cone)[0]
+                beyond = self.objects[arm].geometry.cone_excess(c_O, self.force_E[arm][poke] @ R_T.T, cone,
+                                                                smooth=self.config.refine_cone == "smooth")
                 out[:, 6 + k] = beyond / self.angle_sigma[arm][poke]
         return out
 
