@@ -347,7 +347,7 @@ OUT_OF_RANGE = {
     "elite_fraction": 1.0, "resample_temperature": 0.5, "delta_c": 0.0, "dropout_noise_gain": 0.5, "estimate": "median",
     "losses": {"wrench": "yes"}, "min_contact_force": -0.1, "refine": "yes", "refine_modes": 0,
     "refine_line_sigma": 0.0, "refine_surface_sigma": 1.0, "refine_angle_sigma_deg": 0.0, "refine_robust_scale": 0.0,
-    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": 0, "refine_prior_starts": -1, "refine_accept_residual": 0.0, "refine_model": "likelihood", "refine_cone": "round",
+    "refine_max_evaluations": 1, "refine_restart_residual": -1.0, "refine_restarts": -1, "refine_prior_starts": -1, "refine_accept_residual": 0.0, "refine_model": "likelihood", "refine_cone": "round",
     "clp_stay_fraction": 1.0, "clp_neighbour_fraction": -0.1, "max_clp": 0, "grasp_finger_grid": 0.0,
     "grasp_pad_grid": 0.5, "joint_search": "yes", "joint_search_from": 0, "joint_search_candidates": 9,
     "joint_search_iterations": 0, "joint_search_elite_fraction": 0.6, "joint_search_spread_first": 0.0,

@@ -161,3 +161,19 @@ def test_a_joint_mode_replaces_the_filters_best_only_by_the_margin(noiseless):
     kept, mixture = MultiScope(objects, strict)._refine(observations, [poor])
     np.testing.assert_allclose(kept.cost, alone.cost)
     assert len(mixture) > 1 and min(r.cost for r in mixture) < kept.cost
+
+
+def test_refine_restarts_zero_turns_the_restarts_about_the_contacts_off(noiseless):
+    """``refine_restarts: 0`` (the online preset) refines the given starts only; with restarts, a start that leaves
+    a poke unexplained is turned about each object's contact over the prior, and the best of those is kept."""
+    import dataclasses
+
+    objects, observations, _, config = noiseless
+    poor = {"tool": np.array([-0.015, 0.015, np.deg2rad(-12.0)]), "probe": np.array([-0.008, -0.008, np.deg2rad(8.0)])}
+    alone = dataclasses.replace(config, joint_search=False, refine_prior_starts=0)
+    off, off_results = MultiScope(objects, dataclasses.replace(alone, refine_restarts=0))._refine(observations, [poor])
+    on, on_results = MultiScope(objects, dataclasses.replace(alone, refine_restarts=3))._refine(observations, [poor])
+    assert off.max_residual > config.refine_restart_residual  # the poor start leaves a poke unexplained
+    assert len(off_results) == 1
+    assert len(on_results) >= 1 + 2 * 3  # each object turned to 3 angles (and the best of them finished)
+    assert on.cost < off.cost - 1.0, (on.cost, off.cost)

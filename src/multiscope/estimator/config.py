@@ -194,7 +194,7 @@ class EstimatorConfig:
     refine_max_evaluations: _integer(ge=5, le=100000) = 300
     refine_restart_residual: Positive = 3.0  # restart the refinement when a whitened residual is beyond this
     refine_accept_residual: Positive = 5.0  # keep the filter's estimate when the best refinement leaves one beyond this
-    refine_restarts: _integer(ge=1, le=100) = 9  # starts per object, turned about its contact over the prior
+    refine_restarts: _integer(ge=0, le=100) = 9  # starts per object, turned about its contact over the prior (0: none)
     refine_prior_starts: _integer(ge=0, le=100) = 4  # extra starts drawn from the prior box (a short budget each)
 
     # --- the joint search (estimator/joint_search.py) ---------------------------

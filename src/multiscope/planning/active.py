@@ -1,33 +1,41 @@
-"""The next poke chosen by the belief: expected information gain (``multiscope trial --active``).
+"""The next poke chosen by the belief: expected reduction of its spread (``multiscope trial --active``).
 
-The paper leaves the choice of pokes to the future; this goes one step: each next
-poke is the candidate (a point on the tool's outline pushed along its normal, or
-a convex corner pressed by the probe's side: :class:`~multiscope.planning.choose.TargetChooser`'s
-candidates) that is expected to shrink the belief most, in the spirit of Hebert
-et al., "The next best touch for model-based localization" (ICRA 2013), with
-a D-optimal criterion:
+The paper leaves the choice of pokes to the future; this goes one step, in the
+spirit of Hebert et al., "The next best touch for model-based localization"
+(ICRA 2013): each candidate poke is simulated against hypotheses drawn from the
+current belief, and the one expected to shrink the belief most is chosen.
 
-    gain(t) = P(touch | t) * mean_s [ log det(L + I_t(s)) - log det(L) ] * (0.25 + novelty(t))
+- **Hypotheses.** Paired tool and probe poses: ``hypotheses`` draws from each
+  object's belief (its mean and covariance, inside the prior box), weighed by what
+  the pokes made so far say from the joints alone (where each guarded move stopped,
+  against where the hypothesis says it would have: :data:`PAST_TRAVEL_SIGMA`), then
+  ``kept`` of them drawn by that weight. The belief's covariance is per object; the
+  weighing restores what the pokes made tie between the two (one poke fixes the
+  tool's face against the probe's tip, not either alone).
+- **Outcomes.** Under each hypothesis the probe's feature (its tip, or its side for
+  a flank poke) moves from the planned stand-off along the push until it meets the
+  tool as the hypothesis places it (a ray against the tool's mesh): whether it
+  touches, the travel the joints would read at contact, and the feature's place
+  across the push, which is where the line of action the wrenches measure lies.
+- **The criterion.** Each hypothesis in turn is taken as the truth; the others
+  are weighed by the likelihood of its outcome (Gaussian in travel,
+  :data:`TRAVEL_SIGMA`, and across the push, the line of action's spread at the
+  sensor's noise; a hypothesis under which the probe would have missed counts
+  :data:`MISS_WEIGHT`), and the spread that remains is their weighted variance.
+  The gain is the spread now less its mean over the hypotheses (a miss measures
+  nothing the estimator uses, and leaves the spread as it was). The spread is
+  the trace over both objects' ``x``, ``z`` and ``theta`` times
+  :data:`THETA_LEVER` (a turn measured by how far it moves a point 5 cm away):
+  what the errors are scored in.
 
-- ``L`` is the current belief's information (the inverse of both objects'
-  covariances, one block each);
-- ``I_t(s)`` is the Fisher information about both poses that poke ``t`` would give
-  if the poses were the belief's sample ``s``: the poke is simulated against the
-  sample (the contact at the target on the tool as the sample places it, the probe
-  posed as the planner would pose it, a normal force along the push) and measured
-  through the same wrench model and noise as the estimator's refinement
-  (:func:`multiscope.estimator.bounds.pose_information`: the contact and the force
-  are nuisance parameters);
-- ``P(touch | t)`` is the share of the belief's samples under which the probe's path
-  meets the tool (the robustness of :class:`TargetChooser`);
-- ``novelty(t)`` (:meth:`TargetChooser.novelty`) how new its direction and place are.
+The candidates are the robust-and-new rule's 16 best
+(:class:`~multiscope.planning.choose.TargetChooser`); the gain orders them.
+Expected entropy reduction over the same outcomes was measured too, and chose
+worse pokes on the unseen spatula (docs/pokes.md): it counts a bit of the
+probe's rotation the same as a centimetre of the tool's offset.
 
-The candidates are the robust-and-new rule's 16 best; the gain orders them. On an
-unseen spatula (10 seeds, 3 pokes) this ends at 0.64 cm against 0.96 cm for random
-pokes, and the rule alone at 0.38 cm (docs/pokes.md, with why).
-
-Nothing here reads a true pose: only the belief and the models. The log-det is
-unchanged by the choice of units (m against rad), which is why it is the criterion.
+Nothing here reads a true pose: only the belief, the models, and what the robot's
+own joints read during the pokes made so far.
 """
 
 from __future__ import annotations
@@ -35,95 +43,150 @@ from __future__ import annotations
 import numpy as np
 
 from multiscope.arms import ARMS
-from multiscope.estimator.bounds import pose_information
-from multiscope.estimator.observations import ActionObservation
+from multiscope.errors import ConfigError
 from multiscope.planning.belief import PoseBelief
-from multiscope.planning.choose import TargetChooser
-from multiscope.planning.plan import _Candidate
+from multiscope.planning.choose import RAY_BACKOFF, TargetChooser
+from multiscope.planning.plan import _Candidate, probe_feature_O
 from multiscope.planning.targets import PokeTarget
+from multiscope.transforms import pose2d_to_matrix
 
-#: The force a poke is expected to press with (N), as the simulator and the paper do.
-EXPECTED_FORCE = 3.0
-#: The wrench noise assumed when the episode states none, as a fraction of |F| and |T|: what the
+#: The wrench noise assumed when the episode states none, as a fraction of the wrench: what the
 #: estimator's own model floors are worth (a noiseless sensor still leaves the models' error).
 MODEL_NOISE = 0.01
-FORCE_FLOOR, TORQUE_FLOOR = 0.5, 0.5 * 0.05  # N and N*m, the floors of the stated noise at 100 %
-#: The gain is weighed by ``NOVELTY_FLOOR + novelty`` (TargetChooser.novelty: a new direction or place):
-#: the linearised gain at the belief's samples trusts the belief's shape, and a repeat of a poke the
-#: estimator has already used adds less than its information says (its contact is the same nuisance).
-NOVELTY_FLOOR = 0.25
+#: The travel at contact is read from the joints; what blurs it is the models' own error (m).
+TRAVEL_SIGMA = 0.001
+#: The same for a poke already made, a little wider: a real contact is not always the feature's (m).
+PAST_TRAVEL_SIGMA = 0.002
+#: The weight of a hypothesis under which the probe would have missed, for a poke that touched,
+#: relative to one that predicts the touch exactly: the estimator finds no surface there.
+MISS_WEIGHT = 1e-3
+#: m per rad: a rotation's share of the spread is how far it moves a point this far from the pivot.
+THETA_LEVER = 0.05
 
 
-def _whitening(wrench: np.ndarray, level: float) -> np.ndarray:
-    sigma = np.concatenate([np.full(3, max(level * np.linalg.norm(wrench[:3]), level * FORCE_FLOOR)),
-                            np.full(3, max(level * np.linalg.norm(wrench[3:]), level * TORQUE_FLOOR))])
-    return np.diag(1.0 / sigma)
+def _paths(scene, W_T_E_start: np.ndarray, feature_O: np.ndarray, push_W: np.ndarray, tool: np.ndarray,
+           probe: np.ndarray, W_T_Et: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The probe's ``feature_O`` moved along ``push_W`` from the probe E pose ``W_T_E_start``, under each
+    paired hypothesis ``tool``, ``probe`` ``(M, 3)``: ``hit`` ``(M,)`` (it meets the tool as the hypothesis
+    places it), ``travel`` ``(M,)`` (m from the start to the contact) and the feature's start ``(M, 3)`` (W)."""
+    feature = (W_T_E_start @ pose2d_to_matrix(probe) @ np.append(feature_O, 1.0))[:, :3]
+    origins = feature - RAY_BACKOFF * push_W
+    O_T_W = np.linalg.inv(W_T_Et @ pose2d_to_matrix(tool))  # (M, 4, 4): into each hypothesis' tool frame
+    o = np.einsum("mij,mj->mi", O_T_W[:, :3, :3], origins) + O_T_W[:, :3, 3]
+    d = np.einsum("mij,j->mi", O_T_W[:, :3, :3], push_W)
+    # trimesh's ray query, first hits only (it uses embree when installed).
+    locations, index, _ = scene.tool.mesh.ray.intersects_location(o, d, multiple_hits=False)
+    locations = np.asarray(locations, dtype=float).reshape(-1, 3)  # (0,) when nothing is hit
+    hit = np.zeros(len(tool), dtype=bool)
+    travel = np.zeros(len(tool))
+    hit[index] = True
+    travel[index] = np.einsum("mi,mi->m", locations - o[index], d[index]) - RAY_BACKOFF
+    return hit, travel, feature
 
 
-def expected_observation(scene, target: PokeTarget, tool_pose: np.ndarray, probe_pose: np.ndarray, level: float,
-                         W_T_Et: np.ndarray) -> tuple[ActionObservation, np.ndarray, np.ndarray]:
-    """The observation poke ``target`` would give were the poses ``tool_pose`` and ``probe_pose``: the
-    observation, the contact (W) and the force on the tool (W)."""
-    beliefs = {"tool": PoseBelief.exact(tool_pose), "probe": PoseBelief.exact(probe_pose)}
+def hypothesis_outcomes(scene, target: PokeTarget, beliefs: dict[str, PoseBelief], tool: np.ndarray,
+                        probe: np.ndarray, W_T_Et: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What poke ``target``, planned from ``beliefs``' means, would measure under each hypothesis.
+
+    ``tool`` and ``probe`` ``(M, 3)`` are paired pose hypotheses. The probe's feature moves from the
+    planned zero stand-off along the push (the planner's own path) until it meets the tool as
+    hypothesis ``m`` places it. Returns ``hit`` ``(M,)`` (it meets the tool), ``travel`` ``(M,)`` (m,
+    along the push: what the joints read at contact) and ``lateral`` ``(M,)`` (m, the feature's place
+    across the push in the objects' common plane: the line of action that the wrenches give).
+    """
     cand = _Candidate(scene, target, beliefs, W_T_Et, 1, target.tilt)
-    c, f = cand.contact_W, EXPECTED_FORCE * cand.push_W
-    W_T_E = {"tool": W_T_Et, "probe": cand.W_T_Ep0}
-    wrench, whitening = {}, {}
-    for arm, force in (("tool", f), ("probe", -f)):
-        R, p = W_T_E[arm][:3, :3], W_T_E[arm][:3, 3]
-        wrench[arm] = np.concatenate([R.T @ force, R.T @ np.cross(c - p, force)])
-        whitening[arm] = _whitening(wrench[arm], level)
-    return ActionObservation(W_T_E=W_T_E, wrench=wrench, whitening=whitening), c, f
+    hit, travel, feature = _paths(scene, cand.W_T_Ep0, cand.feature_O, cand.push_W, tool, probe, W_T_Et)
+    return hit, travel, feature @ np.cross(W_T_Et[:3, 1], cand.push_W)
+
+
+def expected_spread_reduction(hit: np.ndarray, travel: np.ndarray, lateral: np.ndarray, travel_sigma: float,
+                              lateral_sigma: float, X: np.ndarray) -> float:
+    """How much a poke is expected to shrink the spread of the hypotheses ``X`` ``(M, d)``.
+
+    Each hypothesis ``i`` in turn is the truth: the others are weighed by the likelihood of its
+    outcome (``hit``, ``travel``, ``lateral``, each ``(M,)``), ``exp(-z^2 / 2)`` in the two
+    whitened differences, or :data:`MISS_WEIGHT` for one under which the probe misses, and the
+    spread left is their weighted variance (trace). Returns the spread now (the hypotheses'
+    variance, trace) less the mean of what is left; a miss leaves the spread as it was.
+    """
+    z = ((travel[:, None] - travel[None]) / travel_sigma) ** 2 + ((lateral[:, None] - lateral[None]) / lateral_sigma) ** 2
+    K = np.where(hit[None, :], np.exp(-0.5 * z), MISS_WEIGHT)
+    W = K / K.sum(axis=1, keepdims=True)
+    now = float(np.sum(np.var(X, axis=0)))
+    mean = W @ X  # (M, d): the posterior mean, were hypothesis i the truth
+    left = np.einsum("ij,ijd->i", W, (X[None] - mean[:, None]) ** 2)
+    return now - float(np.mean(np.where(hit, left, now)))
 
 
 class InformationChooser:
-    """Ranks poke candidates by expected information gain under the belief (see the module docstring).
+    """Ranks poke candidates by the belief's expected spread reduction (see the module docstring).
 
     Args:
         scene: the :class:`~multiscope.planning.plan.PlanningScene`.
-        objects: arm -> the estimator's :class:`~multiscope.estimator.multiscope.ObjectSetup` (its geometry).
-        config: the estimator's configuration (its wrench model).
-        rng: seeds the belief samples and the ties.
+        objects: arm -> the estimator's :class:`~multiscope.estimator.multiscope.ObjectSetup` (its prior box).
+        config: the estimator's configuration (its line-of-action floor, ``refine_line_sigma``).
+        rng: seeds the hypotheses and the ties.
         noise: the wrench noise the sensor is known to have, as a fraction (0 = the models' floors only).
-        shortlist: how many of the robust-and-new rule's best are scored; samples: belief samples per candidate.
+        shortlist: how many of the robust-and-new rule's best are scored.
+        hypotheses: drawn from the belief; kept: of them, drawn again by the past pokes' weight.
     """
 
     def __init__(self, scene, objects: dict, config, rng: np.random.Generator, *, noise: float = 0.0,
-                 shortlist: int = 16, samples: int = 6):
-        self.scene, self.objects, self.config, self.rng = scene, objects, config, rng
+                 shortlist: int = 16, hypotheses: int = 512, kept: int = 48):
+        self.scene, self.objects, self.rng = scene, objects, rng
         self.base = TargetChooser(scene, rng)
-        self.level = max(float(noise), MODEL_NOISE)
-        self.shortlist, self.n_samples = shortlist, samples
+        self.shortlist, self.n_hypotheses, self.n_kept = shortlist, hypotheses, kept
         self.W_T_Et = scene.robot.arm("tool").fk(scene.q_tool)
+        tip = probe_feature_O(scene.probe, PokeTarget("tip", np.zeros(3), np.array([0.0, 0.0, -1.0])), np.zeros(3))
+        # The line of action's spread across the push: the torque noise over the force, at the tip's lever.
+        self.lateral_sigma = max(config.refine_line_sigma, max(float(noise), MODEL_NOISE) * float(np.linalg.norm(tip)))
         self.last_gains: list[tuple[str, float]] = []
 
-    def _information(self, beliefs: dict[str, PoseBelief]) -> np.ndarray:
-        blocks = []
+    def hypotheses(self, beliefs: dict[str, PoseBelief], n: int) -> dict[str, np.ndarray]:
+        """arm -> ``(n, 3)``: each belief's mean, then draws from its covariance inside the prior box."""
+        out = {}
         for arm in ARMS:
-            cov = beliefs[arm].covariance
-            if cov is None:
-                cov = np.cov(beliefs[arm].samples.T) / 4.0 + np.eye(3) * 1e-8  # drawn at twice the spread
-            blocks.append(np.linalg.inv(cov))
-        L = np.zeros((6, 6))
-        L[:3, :3], L[3:, 3:] = blocks
-        return L
+            b, box = beliefs[arm], self.objects[arm].prior.half_widths
+            cov = b.covariance if b.covariance is not None else np.cov(b.samples.T) / 4.0  # drawn at twice the spread
+            L = np.linalg.cholesky(0.5 * (cov + cov.T) + np.eye(3) * 1e-12)
+            kept, count = [b.mean[None]], 1
+            while count < n:
+                draws = b.mean + self.rng.standard_normal((4 * n, 3)) @ L.T
+                draws = draws[np.all(np.abs(draws) <= box, axis=1)]
+                kept.append(draws)
+                count += len(draws)
+            out[arm] = np.concatenate(kept)[:n]
+        return out
 
-    def gain(self, target: PokeTarget, beliefs: dict[str, PoseBelief], L: np.ndarray, picks: np.ndarray) -> float:
-        """The mean log-det gain of ``target`` over the belief samples ``picks``."""
-        _, base = np.linalg.slogdet(L)
-        gains = []
-        for k in picks:
-            tool, probe = beliefs["tool"].samples[k % len(beliefs["tool"].samples)], \
-                beliefs["probe"].samples[k % len(beliefs["probe"].samples)]
-            try:
-                ob, c, f = expected_observation(self.scene, target, tool, probe, self.level, self.W_T_Et)
-                info = pose_information(self.objects, [ob], {"tool": tool, "probe": probe}, c[None], f[None],
-                                        self.config)
-            except Exception:  # noqa: BLE001 - a sample where the probe has no feature to press with: no gain
-                gains.append(0.0)
+    def past_weights(self, hyp: dict[str, np.ndarray], beliefs: dict[str, PoseBelief], done: list) -> np.ndarray:
+        """``(M,)`` each hypothesis' likelihood under the pokes made so far (normalised), from the joints
+        alone: where each measured poke's guarded move stopped (``travel``) against where the
+        hypothesis says the probe would have met the tool."""
+        logw = np.zeros(len(hyp["tool"]))
+        for d in done:
+            if not d.measured:
                 continue
-            gains.append(np.linalg.slogdet(L + 0.5 * (info + info.T))[1] - base)
-        return float(np.mean(gains))
+            plan = d.plan
+            R = plan.W_T_E_start[:3, :3] @ pose2d_to_matrix(beliefs["probe"].mean)[:3, :3]
+            try:
+                feature_O = probe_feature_O(self.scene.probe, plan.target, R.T @ plan.push_W)
+            except ConfigError:  # no side to press with under today's belief: this poke weighs nothing
+                continue
+            hit, travel, _ = _paths(self.scene, plan.W_T_E_start, feature_O, plan.push_W, hyp["tool"], hyp["probe"],
+                                    self.W_T_Et)
+            logw += np.where(hit, -0.5 * ((travel - d.travel) / PAST_TRAVEL_SIGMA) ** 2, np.log(MISS_WEIGHT))
+        w = np.exp(logw - logw.max())
+        return w / w.sum()
+
+    def gain(self, target: PokeTarget, beliefs: dict[str, PoseBelief], hyp: dict[str, np.ndarray]) -> float:
+        """The expected spread reduction (m^2) of poke ``target`` over the hypotheses ``hyp``."""
+        try:
+            hit, travel, lateral = hypothesis_outcomes(self.scene, target, beliefs, hyp["tool"], hyp["probe"],
+                                                       self.W_T_Et)
+        except ConfigError:  # a flank poke where the believed probe has no side to press with
+            return 0.0
+        X = np.column_stack([hyp[arm] * [1.0, 1.0, THETA_LEVER] for arm in ARMS])
+        return expected_spread_reduction(hit, travel, lateral, TRAVEL_SIGMA, self.lateral_sigma, X)
 
     def candidates(self, beliefs: dict[str, PoseBelief], done: list, limit: int = 6) -> list[PokeTarget]:
         """The best ``limit`` targets for the next poke by expected gain, best first.
@@ -135,13 +198,13 @@ class InformationChooser:
         pool = self.base.candidates(beliefs, done, limit=self.shortlist)
         if not pool:
             return []
-        robust = self.base.robustness(pool, beliefs)
-        L = self._information(beliefs)
-        n = max(len(beliefs["tool"].samples), len(beliefs["probe"].samples))
-        samples = self.rng.choice(n, size=min(self.n_samples, n), replace=False)
-        tried = [d.plan.target for d in done]
-        scores = np.array([robust[i] * self.gain(t, beliefs, L, samples)
-                           * (NOVELTY_FLOOR + self.base.novelty(t, tried)) for i, t in enumerate(pool)])
+        hyp = self.hypotheses(beliefs, self.n_hypotheses)
+        if done:
+            keep = self.rng.choice(self.n_hypotheses, size=self.n_kept, p=self.past_weights(hyp, beliefs, done))
+        else:
+            keep = np.arange(self.n_kept)  # the mean and the first draws
+        hyp = {arm: hyp[arm][keep] for arm in ARMS}
+        scores = np.array([self.gain(t, beliefs, hyp) for t in pool])
         best = np.argsort(-scores, kind="stable")
         self.last_gains = [(pool[i].name, float(scores[i])) for i in best]
         return [pool[i] for i in best[:limit]]
