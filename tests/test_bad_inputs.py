@@ -353,6 +353,9 @@ OUT_OF_RANGE = {
     "joint_search_iterations": 0, "joint_search_elite_fraction": 0.6, "joint_search_spread_first": 0.0,
     "joint_search_spread_last": 2.5, "joint_search_modes": 21, "joint_search_sample_spacing": 0.0001,
     "joint_search_line_shortlist": 0, "joint_search_penetration_weight": -1.0, "joint_search_margin": -0.5,
+    "joint_search_contact_shortlist": 0, "joint_search_cone_shortlist": 0, "joint_search_slide_sigma": 0.0,
+    "joint_search_penetration_tolerance": 0.02, "joint_search_penetration_points": 0, "refine_restart_evaluations": 0,
+    "mode_separation": [0.003, 0.0, 0.05], "covariance_floor": [0.0005, 0.0005, -0.01],
 }
 
 

@@ -177,3 +177,18 @@ def test_refine_restarts_zero_turns_the_restarts_about_the_contacts_off(noiseles
     assert len(off_results) == 1
     assert len(on_results) >= 1 + 2 * 3  # each object turned to 3 angles (and the best of them finished)
     assert on.cost < off.cost - 1.0, (on.cost, off.cost)
+
+
+def test_distinct_modes_keep_the_first_of_pairs_closer_than_the_separation():
+    from multiscope.estimator.joint_search import distinct_modes
+
+    base = np.array([0.0, 0.0, 0.0])
+    pairs = [{"tool": base + [0.002 * k, 0.0, 0.0], "probe": base.copy()} for k in range(3)]  # 2 mm apart in tool x
+    coarse = distinct_modes(pairs, 10, (0.003, 0.003, np.deg2rad(3.0)))
+    assert [p["tool"][0] for p in coarse] == [0.0, 0.004]  # the second is within 3 mm of the first
+    fine = distinct_modes(pairs, 10, (0.001, 0.001, np.deg2rad(1.0)))
+    assert len(fine) == 3
+    assert len(distinct_modes(pairs, 2, (0.001, 0.001, np.deg2rad(1.0)))) == 2  # at most k
+    turned = [{"tool": base.copy(), "probe": base + [0.0, 0.0, np.deg2rad(2.0) * k]} for k in range(2)]
+    assert len(distinct_modes(turned, 10, (0.003, 0.003, np.deg2rad(3.0)))) == 1  # the probe 2 deg apart: one mode
+    assert len(distinct_modes(turned, 10, (0.003, 0.003, np.deg2rad(1.5)))) == 2

@@ -186,3 +186,25 @@ def test_seated_contacts_at_the_truth_land_on_the_true_contacts_and_explain_them
     partly = p.seated_contacts(TRUTH, some, given)
     np.testing.assert_array_equal(partly[~some], given[~some])
     np.testing.assert_array_equal(partly[some], seated[some])
+
+
+def test_the_belief_mixture_is_the_modes_second_moment_about_the_centre_plus_the_models_floor():
+    from multiscope.estimator.multiscope import mixture_covariance
+    from multiscope.estimator.refine import Refinement
+
+    def mode(x, cost, var):
+        poses = {"tool": np.array([x, 0.0, 0.0]), "probe": np.zeros(3)}
+        return Refinement(poses, np.diag([var] * 6), np.zeros((1, 3)), cost, 0.0, 0.0, True)
+
+    floor = (0.0005, 0.0005, np.deg2rad(0.5))
+    # Two modes 4 mm apart, the second e^-1 as likely; about the first.
+    results = [mode(0.0, 2.0, 1e-8), mode(0.004, 3.0, 4e-8)]
+    w = np.array([1.0, np.exp(-1.0)]) / (1.0 + np.exp(-1.0))
+    got = mixture_covariance(results, "tool", np.zeros(3), floor)
+    expected_xx = floor[0] ** 2 + w[0] * 1e-8 + w[1] * (4e-8 + 0.004**2)
+    assert got[0, 0] == pytest.approx(expected_xx, rel=1e-12)
+    assert got[1, 1] == pytest.approx(floor[1] ** 2 + w @ [1e-8, 4e-8], rel=1e-12)
+    assert got[2, 2] == pytest.approx(floor[2] ** 2 + w @ [1e-8, 4e-8], rel=1e-12)
+    # One sharp mode: the floor is all that is left, and the floor is the configured one.
+    sharp = mixture_covariance([mode(0.0, 0.0, 0.0)], "tool", np.zeros(3), (0.001, 0.002, 0.01))
+    np.testing.assert_allclose(sharp, np.diag([0.001**2, 0.002**2, 0.01**2]), rtol=1e-12)

@@ -196,6 +196,13 @@ class EstimatorConfig:
     refine_accept_residual: Positive = 5.0  # keep the filter's estimate when the best refinement leaves one beyond this
     refine_restarts: _integer(ge=0, le=100) = 9  # starts per object, turned about its contact over the prior (0: none)
     refine_prior_starts: _integer(ge=0, le=100) = 4  # extra starts drawn from the prior box (a short budget each)
+    refine_restart_evaluations: _integer(ge=1, le=100000) = 40  # solver evaluations for each restart and prior start
+    # Modes apart by more than this (m, m, rad) in either object are distinct (the filter's modes refined,
+    # the joint search's handed on).
+    mode_separation: Noise3 = (0.003, 0.003, float(np.deg2rad(3.0)))
+    # What the models themselves leave uncertain (m, m, rad), added to a reported covariance: the grid
+    # SDF's error near sharp features (up to ~0.4 mm), a probe tip finer than the grid.
+    covariance_floor: Noise3 = (0.0005, 0.0005, float(np.deg2rad(0.5)))
 
     # --- the joint search (estimator/joint_search.py) ---------------------------
     # A cross-entropy search over both poses against every poke at once; its best distinct pairs
@@ -215,7 +222,12 @@ class EstimatorConfig:
     joint_search_margin: NonNegative = 1.0
     joint_search_sample_spacing: _number(ge=0.0005, le=0.02) = 0.003  # m, the probe samples tried as contacts
     joint_search_line_shortlist: _integer(ge=1, le=10000) = 96  # samples nearest both lines, per poke and pair
-    joint_search_penetration_weight: NonNegative = 2.0  # per probe point and 0.5 mm inside the tool
+    joint_search_penetration_weight: NonNegative = 2.0  # per probe point and penetration tolerance inside the tool
+    joint_search_contact_shortlist: _integer(ge=1, le=10000) = 8  # of the line shortlist, slid by one linear step
+    joint_search_cone_shortlist: _integer(ge=1, le=10000) = 3  # of those, the best whose friction cones are tested
+    joint_search_slide_sigma: _number(ge=1e-5, le=0.1) = 0.002  # m, how far the linear step may slide a contact
+    joint_search_penetration_tolerance: _number(ge=1e-6, le=0.01) = 0.0005  # m, a probe point deeper counts
+    joint_search_penetration_points: _integer(ge=1, le=100000) = 120  # probe points tested (evenly thinned)
 
     # --- model constants: CLP motion, CLP seeds, the grasp rule's point grids ---
     # CPFGrasp's motion model: a resampled CLP stays (clp_stay_fraction), moves to a surface
@@ -229,8 +241,8 @@ class EstimatorConfig:
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        out["noise_initial"] = list(self.noise_initial)
-        out["noise_final"] = list(self.noise_final)
+        for name in ("noise_initial", "noise_final", "mode_separation", "covariance_floor"):
+            out[name] = list(getattr(self, name))
         return out
 
     def validate(self, where: str = "config") -> "EstimatorConfig":
@@ -357,7 +369,8 @@ def config_from_dict(data, where: str = "config") -> EstimatorConfig:
     """Build a validated config from plain data (a YAML or JSON mapping; unknown keys are errors).
 
     ``losses`` may be letters (``"P+C+F"``, ``"full"``) or a mapping of loss names to
-    booleans; ``noise_initial``/``noise_final`` are lists of three numbers.
+    booleans; ``noise_initial``, ``noise_final``, ``mode_separation`` and ``covariance_floor``
+    are lists of three numbers (m, m, rad).
 
     Raises:
         ConfigError: one line naming ``where``, the key and the problem.
@@ -372,7 +385,7 @@ def config_from_dict(data, where: str = "config") -> EstimatorConfig:
         values["losses"] = dataclasses.asdict(Losses.from_letters(values["losses"], where=f"{where}: losses"))
     elif "losses" in values and not isinstance(values["losses"], dict):
         raise ConfigError(f"{where}: losses = {_short(values['losses'])}: expected letters like 'P+C+F' or a mapping")
-    for key in ("noise_initial", "noise_final"):
+    for key in ("noise_initial", "noise_final", "mode_separation", "covariance_floor"):
         if isinstance(values.get(key), list):
             values[key] = tuple(values[key])
     return _validated(values, where)

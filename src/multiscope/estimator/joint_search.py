@@ -18,11 +18,12 @@ is chosen at its best, cheaply:
    samples nearest both arms' measured lines of action (whitened by each line's
    spread) are kept, without placing every sample in the world: a sample's line rows
    are a 4 x 3 matrix per candidate times the sample;
-2. for those, the tool's signed distance; the ``CONTACT_SHORTLIST`` best by lines and
-   surface are each slid by one linear least-squares step (both lines, both surfaces
-   linearised, the step held to :data:`SLIDE_SIGMA`), which takes the samples' spacing out;
-3. at each slid contact, exactly: both lines and both surfaces; at the ``CONE_SHORTLIST``
-   best, both friction cones too (the configured ``refine_cone``); the one with the lowest
+2. for those, the tool's signed distance; the ``joint_search_contact_shortlist`` best by
+   lines and surface are each slid by one linear least-squares step (both lines, both
+   surfaces linearised, the step held to ``joint_search_slide_sigma``), which takes the
+   samples' spacing out;
+3. at each slid contact, exactly: both lines and both surfaces; at the
+   ``joint_search_cone_shortlist`` best, both friction cones too (the configured ``refine_cone``); the one with the lowest
    cost is the poke's contact;
 4. each poke's cost through the refinement's soft-L1 loss, summed over the pokes, plus
    a penalty for probe points inside the tool at any poke.
@@ -54,20 +55,6 @@ from multiscope.arms import ARMS
 from multiscope.estimator.refine import _Problem
 from multiscope.transforms import rot_y
 
-#: Slid contacts per poke and candidate (of the line shortlist, by lines and the tool's surface).
-CONTACT_SHORTLIST = 8
-#: Of those, the best by lines and surfaces whose friction cones are tested (the costly part).
-CONE_SHORTLIST = 3
-#: m, how far the linear step may slide a contact (a Gaussian pull of this width keeps it local).
-SLIDE_SIGMA = 0.002
-#: m, a probe point deeper in the tool than this counts as penetrating (one unit per this depth beyond).
-PENETRATION_TOLERANCE = 0.0005
-#: Probe points tested for penetration (evenly thinned from its samples).
-PENETRATION_POINTS = 120
-#: Modes apart by more than this (m, m, rad) in either object are distinct.
-MODE_SEPARATION = np.array([0.003, 0.003, np.deg2rad(3.0)])
-
-
 def _translation(poses: np.ndarray) -> np.ndarray:
     """``(K, 3)`` poses ``[x, z, theta]`` -> ``(K, 3)`` their translations in E."""
     return np.stack([poses[:, 0], np.zeros(len(poses)), poses[:, 1]], axis=1)
@@ -95,7 +82,7 @@ class PokeProfile:
         cells = np.floor(geo.points_O / config.joint_search_sample_spacing).astype(np.int64)
         keep = np.sort(np.unique(cells, axis=0, return_index=True)[1])
         self.samples, self.normals = geo.points_O[keep], geo.normals_O[keep]
-        self.probe_points = geo.points_O[::max(1, len(geo.points_O) // PENETRATION_POINTS)]
+        self.probe_points = geo.points_O[::max(1, len(geo.points_O) // config.joint_search_penetration_points)]
         # Per poke, both lines' rows: a W point p has whitened rows B p - offset (as the refinement's).
         lines = self.lines
         self.line_matrix = [np.concatenate([lines.line_basis[arm][i] / lines.line_sigma[arm][i] for arm in ARMS])
@@ -131,7 +118,7 @@ class PokeProfile:
             E_R_Wt, W_t_Et = lines.E_R_W["tool"][i], lines.E_t_W["tool"][i]
             tool_O = _rotate(R_t_T, (points_W - W_t_Et) @ E_R_Wt.T - t_t[:, None])
             distance = self.objects["tool"].geometry.sdf(tool_O.reshape(-1, 3))[0].reshape(K, L)
-            m = min(CONTACT_SHORTLIST, L)
+            m = min(c.joint_search_contact_shortlist, L)
             best = np.argpartition(line_cost + (distance / sigma_s) ** 2, m - 1, axis=1)[:, :m]
             q, n_W = points_W[rows, best], normals_W[rows, best]
             d_t, grad_O = self.objects["tool"].geometry.sdf(tool_O[rows, best].reshape(-1, 3))
@@ -140,13 +127,13 @@ class PokeProfile:
                                 n_W[:, :, None] / sigma_s], axis=2)  # (K, m, 6, 3)
             r0 = np.concatenate([q @ B.T - offset,
                                  d_t.reshape(K, m, 1) / sigma_s, np.zeros((K, m, 1))], axis=2)
-            H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / SLIDE_SIGMA**2
+            H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / c.joint_search_slide_sigma**2
             step = -np.linalg.solve(H, np.einsum("kmri,kmr->kmi", J, r0)[..., None])[..., 0]
             slid = (q + step).reshape(K * m, 3)
             line_res = slid @ B.T - offset
             poke_cost = 0.5 * np.sum(line_res**2, axis=1).reshape(K, m)
             # 3. At each slid contact, exactly: both surfaces; then both friction cones at the
-            # CONE_SHORTLIST best. The best is the poke's contact. (Exact, not the linear step's
+            # joint_search_cone_shortlist best. The best is the poke's contact. (Exact, not the linear step's
             # prediction: at an edge the step's tangent plane runs off the object.)
             frames = {"tool": (R_t_T, t_t), "probe": (np.swapaxes(R_p, 1, 2), t_p)}
             slid_O = {}
@@ -155,7 +142,7 @@ class PokeProfile:
                 slid_O[arm] = _rotate(R_T, local)
                 distance = self.objects[arm].geometry.sdf(slid_O[arm].reshape(-1, 3))[0].reshape(K, m)
                 poke_cost = poke_cost + 0.5 * (distance / sigma_s) ** 2
-            n_cone = min(CONE_SHORTLIST, m)
+            n_cone = min(c.joint_search_cone_shortlist, m)
             top = np.argpartition(poke_cost, n_cone - 1, axis=1)[:, :n_cone]  # (K, n_cone)
             poke_cost = poke_cost[rows, top]
             for arm, (R_T, _) in frames.items():
@@ -190,12 +177,13 @@ class PokeProfile:
 
     def penetration(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         """``(K,)`` the probe's points inside the tool, summed over pokes, in units of
-        :data:`PENETRATION_TOLERANCE` beyond it."""
+        ``joint_search_penetration_tolerance`` beyond it."""
         lines = self.lines
         K = len(poses["tool"])
         R_p, t_p = rot_y(poses["probe"][:, 2]), _translation(poses["probe"])
         R_t_T, t_t = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2), _translation(poses["tool"])
         out = np.zeros(K)
+        tolerance = self.config.joint_search_penetration_tolerance
         for i in range(self.n):
             # tool O <- probe O: R_t^T (C (R_p p + t_p) + s - t_t), C = E_R_Wt W_R_Ep, s = E_R_Wt (W_t_Ep - W_t_Et)
             C = lines.E_R_W["tool"][i] @ lines.E_R_W["probe"][i].T
@@ -203,7 +191,7 @@ class PokeProfile:
             shift = np.einsum("kij,kj->ki", R_t_T, t_p @ C.T + s - t_t)
             points = np.swapaxes(R_t_T @ C @ R_p @ self.probe_points.T, 1, 2) + shift[:, None]
             depth = -self.objects["tool"].geometry.sdf(points.reshape(-1, 3))[0].reshape(K, -1)
-            out += np.sum(np.maximum(depth - PENETRATION_TOLERANCE, 0.0), axis=1) / PENETRATION_TOLERANCE
+            out += np.sum(np.maximum(depth - tolerance, 0.0), axis=1) / tolerance
         return out
 
 
@@ -217,7 +205,7 @@ def joint_search(objects: dict, observations: list, config, rng: np.random.Gener
         sample_prior: ``(arm, n, rng) -> (n, 3)`` grasp-valid draws from the arm's prior box.
         valid: ``(arm, (n, 3)) -> (n,)`` whether each pose is a valid grasp (an invalid draw keeps its parent).
     Returns:
-        At most ``config.joint_search_modes`` pairs, apart by :data:`MODE_SEPARATION` in either object.
+        At most ``config.joint_search_modes`` pairs, apart by ``config.mode_separation`` in either object.
     """
     if not observations:
         return []
@@ -242,15 +230,18 @@ def joint_search(objects: dict, observations: list, config, rng: np.random.Gener
             moved = np.where(valid(arm, moved)[:, None], moved, p)
             population[arm] = np.concatenate([elite[arm], moved])
     order = np.argsort(profile.cost(population), kind="stable")
-    return distinct_modes(({arm: population[arm][j].copy() for arm in ARMS} for j in order), c.joint_search_modes)
+    return distinct_modes(({arm: population[arm][j].copy() for arm in ARMS} for j in order), c.joint_search_modes,
+                          c.mode_separation)
 
 
-def distinct_modes(pairs: Iterable[dict[str, np.ndarray]], k: int) -> list[dict[str, np.ndarray]]:
+def distinct_modes(pairs: Iterable[dict[str, np.ndarray]], k: int, separation) -> list[dict[str, np.ndarray]]:
     """The first ``k`` of ``pairs`` (best first) that lie apart from every one kept by more than
-    :data:`MODE_SEPARATION` in either object (the filter's modes are chosen the same way)."""
+    ``separation`` (m, m, rad; ``EstimatorConfig.mode_separation``) in either object (the filter's
+    modes are chosen the same way)."""
+    separation = np.asarray(separation, dtype=float)
     modes: list[dict[str, np.ndarray]] = []
     for pair in pairs:
-        if all(max(np.max(np.abs(pair[arm] - m[arm]) / MODE_SEPARATION) for arm in ARMS) > 1.0 for m in modes):
+        if all(max(np.max(np.abs(pair[arm] - m[arm]) / separation) for arm in ARMS) > 1.0 for m in modes):
             modes.append(pair)
             if len(modes) >= k:
                 break

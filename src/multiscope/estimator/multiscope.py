@@ -54,11 +54,6 @@ from multiscope.prior import PoseBox
 from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
-#: What the models themselves leave uncertain (m, m, rad), added to a reported covariance: the grid
-#: SDF's error near sharp features (up to ~0.4 mm), a probe tip finer than the grid.
-COVARIANCE_FLOOR = np.array([0.0005, 0.0005, np.deg2rad(0.5)])
-#: Solver evaluations for each restart of the joint refinement (the best is then refined fully).
-RESTART_EVALUATIONS = 40
 
 
 @dataclass(frozen=True)
@@ -571,7 +566,7 @@ class MultiScope:
         accepted = best is not None and (not noisy or best.max_residual <= c.refine_accept_residual)
         if best is not None:
             centre = best.poses if accepted else estimate.poses
-            estimate.covariance = {arm: mixture_covariance(results, arm, centre[arm]) for arm in ARMS}
+            estimate.covariance = {arm: mixture_covariance(results, arm, centre[arm], c.covariance_floor) for arm in ARMS}
         if accepted:
             estimate.poses = {arm: best.poses[arm].copy() for arm in ARMS}
             estimate.refined = True
@@ -605,10 +600,10 @@ class MultiScope:
         return results
 
     def _modes(self, ev: _Evaluation, score: np.ndarray, poses: dict[str, np.ndarray], k: int) -> list[dict]:
-        """Up to ``k`` distinct pairs of the final population, best first (apart by 3 mm or 3 deg in either object)."""
+        """Up to ``k`` distinct pairs of the final population, best first (apart by ``mode_separation`` in either object)."""
         order = itertools.takewhile(lambda j: np.isfinite(score[j]), np.argsort(score, kind="stable"))
         return distinct_modes(({"tool": poses["tool"][ev.pair_t[j]], "probe": poses["probe"][ev.pair_p[j]]}
-                               for j in order), k)
+                               for j in order), k, self.config.mode_separation)
 
     def _refine(self, observations: list[ActionObservation], modes: list[dict],
                 previous: dict[str, np.ndarray] | None = None) -> tuple[Refinement | None, list[Refinement]]:
@@ -660,7 +655,7 @@ class MultiScope:
         # Their own stream (seed, poke count): the filter's draws are the same with or without them.
         rng = np.random.default_rng([self.config.seed, len(observations)])
         for _ in range(self.config.refine_prior_starts):
-            consider({arm: self.sample_prior(arm, 1, rng)[0] for arm in ARMS}, budget=RESTART_EVALUATIONS,
+            consider({arm: self.sample_prior(arm, 1, rng)[0] for arm in ARMS}, budget=self.config.refine_restart_evaluations,
                      candidate=False)
         from_previous = consider(previous) if previous is not None else None
         # With stated sensor noise a 3-sigma residual is common: restart only beyond the acceptance limit.
@@ -672,7 +667,7 @@ class MultiScope:
             for base in bases:
                 for arm in ARMS:
                     for start in self._turned_about_contact(base, arm, observations):
-                        result = consider(start, budget=RESTART_EVALUATIONS)
+                        result = consider(start, budget=self.config.refine_restart_evaluations)
                         if result is not None:
                             restarted.append(result)
             # The restarts ran on a small budget: finish the best of them.
@@ -743,20 +738,20 @@ class MultiScope:
         return ActionEstimate(out_pose, spread, particles, w, contact, float(np.min(score)), dropped, runtime, dict(self.timers))
 
 
-def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray) -> np.ndarray:
+def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray, floor) -> np.ndarray:
     """``(3, 3)`` the belief's covariance about ``centre``: the refinements as a mixture of Laplace modes.
 
     Each result ``k`` is a Gaussian ``N(mu_k, C_k)`` of weight ``exp(-cost_k)`` (its
     likelihood; the Laplace evidence's ``sqrt(det C_k)`` is left out, as the short-budget
     restarts have not all converged and their widths are not a mode's); the mixture's second moment about
     ``centre`` is ``sum_k w_k (C_k + d_k d_k^T)`` with ``d_k = mu_k - centre``.
-    The models' own floor (:data:`COVARIANCE_FLOOR`) is added: a collapsed particle set, or
+    The models' own floor ``floor`` (m, m, rad; ``EstimatorConfig.covariance_floor``) is added: a collapsed particle set, or
     one sharp mode, is not a belief.
     """
     costs = np.array([r.cost for r in results])
     w = np.exp(-(costs - costs.min()))
     w /= w.sum()
-    out = np.diag(COVARIANCE_FLOOR**2)
+    out = np.diag(np.asarray(floor, dtype=float) ** 2)
     for wk, r in zip(w, results):
         d = r.poses[arm] - centre
         out = out + wk * (r.covariance_of(arm) + np.outer(d, d))
