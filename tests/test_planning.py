@@ -259,7 +259,7 @@ def test_novelty_is_zero_for_a_repeat_and_grows_with_direction_and_place(chooser
 
 
 def test_candidates_after_a_poke_go_the_other_way_and_a_flank_follows_three_tips(chooser):
-    done = lambda *targets: [types.SimpleNamespace(plan=types.SimpleNamespace(target=t), contact="tool")  # noqa: E731
+    done = lambda *targets: [types.SimpleNamespace(plan=types.SimpleNamespace(target=t), measured=True)  # noqa: E731
                              for t in targets]
     first = chooser.candidates(_nominal(), [], limit=4)
     robust = chooser.robustness(first, _nominal())
@@ -277,9 +277,10 @@ def test_candidates_after_a_poke_go_the_other_way_and_a_flank_follows_three_tips
     assert chooser.candidates(_exact(), done(*three[:2]), limit=1)[0].kind == "tip"
     flank = chooser.candidates(_exact(), done(*three), limit=1)[0]
     assert flank.kind == "flank" and flank.flank_height == pytest.approx(chooser.flank_height)
-    # A missed poke does not count as landed.
+    # A poke the wrists did not feel (a miss, a blocked start) does not count as landed; the chooser is not
+    # told what the probe touched (the simulator's label), only what was measured.
     missed = done(*three)
-    missed[2].contact = "none"
+    missed[2].measured = False
     assert chooser.candidates(_exact(), missed, limit=1)[0].kind == "tip"
 
 

@@ -148,7 +148,8 @@ class TargetChooser:
 
     def candidates(self, beliefs: dict[str, PoseBelief], done: list, limit: int = 6) -> list[PokeTarget]:
         """The best ``limit`` targets for the next poke, best first. ``done``: the executed pokes so far."""
-        landed = [d.plan.target for d in done if getattr(d, "contact", "tool") == "tool"]
+        # A poke has landed when the wrists felt it (``measured``): what touched what is the simulator's to know.
+        landed = [d.plan.target for d in done if getattr(d, "measured", True)]
         tried = [d.plan.target for d in done]
         pool = list(self.tip_targets)
         if sum(t.kind == "tip" for t in landed) >= 3 and not any(t.kind == "flank" for t in landed):
