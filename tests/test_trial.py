@@ -79,3 +79,36 @@ def test_the_search_summary_counts_misses_the_truth_would_have_avoided():
     assert (summary["n"], summary["misses"], summary["misses_truth_preferred"], summary["truth_preferred"]) == (3, 2, 1, 1)
     assert summary["truth_start_trans_cm"]["tool"] == pytest.approx(0.1)
     assert _search_summary([{"final": {}}]) is None
+
+
+FAST_ACTIVE = dict(n_opp=12, n_opp_search=40, scope_steps=6, refine_restarts=2, joint_search=False)
+
+
+def test_active_trials_choose_from_the_outline_and_until_stops_once_the_belief_is_inside():
+    """``--active``: each poke is one of the outline's candidates, ranked by the spread criterion, planned
+    from the estimate; ``--until`` ends the trial as soon as both 90 % regions are inside the tolerance."""
+    from multiscope.estimator.credible import Tolerance, more_pokes_needed, region_90
+
+    config = EstimatorConfig(seed=2, **FAST_ACTIVE)
+    record = run_trial(TrialSpec(tool="wrench", seed=2, random_offset=True, actions=2, choice="information"), config)
+    assert record["choice"] == "information" and len(record["steps"]) == 2
+    names = [s["name"] for s in record["steps"]]
+    assert all(n.startswith(("face_", "corner_")) for n in names) and names[0] != names[1]
+    assert all(s["contact"] == "tool" for s in record["steps"])
+    truth = np.array(record["truth"]["tool"])
+    assert record["final"]["tool"]["trans_err_cm"] < np.linalg.norm(truth[:2]) * 100  # closer than the nominal grasp
+
+    # A tolerance the first estimate already meets (its own 90 % regions): one poke, then stop.
+    first_cov = {arm: np.array(record["steps"][0][arm]["covariance"]) for arm in ("tool", "probe")}
+    widest = max(region_90(c)["translation_radius"] for c in first_cov.values())
+    turn = max(region_90(c)["rotation_half_width"] for c in first_cov.values())
+    loose = Tolerance(widest * 1.01, turn * 1.01)
+    assert not more_pokes_needed(first_cov, loose)
+    stopped = run_trial(TrialSpec(tool="wrench", seed=2, random_offset=True, actions=2, choice="information",
+                                  until=loose), config)
+    assert len(stopped["steps"]) == 1
+    assert stopped["steps"][0]["name"] == names[0]  # the same first choice, from the same seed
+    # A tolerance no belief meets: every poke is made.
+    tight = run_trial(TrialSpec(tool="wrench", seed=2, random_offset=True, actions=2, choice="information",
+                                until=Tolerance(1e-6, 1e-6)), config)
+    assert [s["name"] for s in tight["steps"]] == names
