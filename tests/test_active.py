@@ -152,3 +152,34 @@ def test_the_choice_is_ordered_by_gain_and_repeats_with_its_seed(setup):
     assert len(gains) == 16 and gains == sorted(gains, reverse=True)
     assert gains[0] > 0.0
     assert picks[0][0] == [name for name, _ in picks[0][1][:6]]
+
+
+def test_the_measured_lines_of_action_weigh_the_hypotheses_by_where_they_put_the_contact(setup):
+    """A hypothesis whose probe sits 5 mm across the push from the one the wrenches say touched keeps its
+    travel (a flat face) but puts the contact 5 mm off both measured lines: e^(-2 * 0.5 * (5 / 2)^2) as likely."""
+    from multiscope.estimator.observations import ActionObservation
+    from multiscope.planning.active import PAST_LINE_SIGMA, _paths
+
+    scene, objects, config = setup
+    W_T_Et = scene.robot.arm("tool").fk(scene.q_tool)
+    beliefs = _nominal()
+    cand = _Candidate(scene, SIDE, beliefs, W_T_Et, 1, SIDE.tilt)
+    hyp = {"tool": np.zeros((2, 3)), "probe": np.array([[0.0, 0.0, 0.0], [0.005, 0.0, 0.0]])}
+    hit, travel, start = _paths(scene, cand.W_T_Ep0, cand.feature_O, cand.push_W, hyp["tool"], hyp["probe"], W_T_Et)
+    assert hit.all() and abs(travel[1] - travel[0]) < 1e-9
+    # What the wrists measure when hypothesis 0 is the truth: 3 N along the push at its contact.
+    c = start[0] + travel[0] * cand.push_W
+    f = 3.0 * cand.push_W
+    W_T_Ep = cand.W_T_Ep0.copy()
+    W_T_Ep[:3, 3] += travel[0] * cand.push_W
+    W_T_E = {"tool": W_T_Et, "probe": W_T_Ep}
+    wrench = {arm: np.concatenate([T[:3, :3].T @ force, T[:3, :3].T @ np.cross(c - T[:3, 3], force)])
+              for arm, T, force in (("tool", W_T_Et, f), ("probe", W_T_Ep, -f))}
+    ob = ActionObservation(W_T_E=W_T_E, wrench=wrench, whitening={arm: np.eye(6) for arm in ARMS}, action=0)
+    done = [SimpleNamespace(plan=SimpleNamespace(W_T_E_start=cand.W_T_Ep0, push_W=cand.push_W, target=SIDE),
+                            travel=travel[0], measured=True)]
+    joints = InformationChooser(scene, objects, config, np.random.default_rng(0)).past_weights(hyp, beliefs, done)
+    np.testing.assert_allclose(joints, [0.5, 0.5], rtol=1e-9)  # the travel alone cannot tell them apart
+    both = InformationChooser(scene, objects, config, np.random.default_rng(0),
+                              observations=lambda: {0: ob}).past_weights(hyp, beliefs, done)
+    assert both[1] / both[0] == pytest.approx(np.exp(-2 * 0.5 * (0.005 / PAST_LINE_SIGMA) ** 2), rel=1e-3)

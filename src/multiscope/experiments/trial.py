@@ -252,7 +252,9 @@ def run_trial(spec: TrialSpec, config: EstimatorConfig | None = None,
             from multiscope.planning.active import InformationChooser
 
             def chooser(scene, rng):
-                return InformationChooser(scene, loop.estimator.objects, config, rng, noise=spec.noise)
+                return InformationChooser(scene, loop.estimator.objects, config, rng, noise=spec.noise,
+                                          observations=lambda: {m.observation.action: m.observation
+                                                                for m in loop.state.memory if m.observation is not None})
         elif spec.choice == "random":
             from multiscope.planning.choose import RandomChooser as chooser
         if spec.until is not None:

@@ -9,7 +9,9 @@ current belief, and the one expected to shrink the belief most is chosen.
   object's belief (its mean and covariance, inside the prior box), weighed by what
   the pokes made so far say from the joints alone (where each guarded move stopped,
   against where the hypothesis says it would have: :data:`PAST_TRAVEL_SIGMA`), then
-  ``kept`` of them drawn by that weight. The belief's covariance is per object; the
+  ``kept`` of them drawn by that weight, and by how far the contact the hypothesis
+  puts there lies from the lines of action both wrists measured (the estimator's own
+  lines and spreads, at least :data:`PAST_LINE_SIGMA`). The belief's covariance is per object; the
   weighing restores what the pokes made tie between the two (one poke fixes the
   tool's face against the probe's tip, not either alone).
 - **Outcomes.** Under each hypothesis the probe's feature (its tip, or its side for
@@ -42,8 +44,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from collections.abc import Callable
+
 from multiscope.arms import ARMS
 from multiscope.errors import ConfigError
+from multiscope.estimator.observations import ActionObservation
+from multiscope.estimator.refine import _Problem
 from multiscope.planning.belief import PoseBelief
 from multiscope.planning.choose import RAY_BACKOFF, TargetChooser
 from multiscope.planning.plan import _Candidate, probe_feature_O
@@ -57,6 +63,9 @@ MODEL_NOISE = 0.01
 TRAVEL_SIGMA = 0.001
 #: The same for a poke already made, a little wider: a real contact is not always the feature's (m).
 PAST_TRAVEL_SIGMA = 0.002
+#: The least spread (m) a poke already made is given across its measured lines of action (the
+#: estimator's own spread, from the stated noise, when wider): as wide as the travel's.
+PAST_LINE_SIGMA = 0.002
 #: The weight of a hypothesis under which the probe would have missed, for a poke that touched,
 #: relative to one that predicts the touch exactly: the estimator finds no surface there.
 MISS_WEIGHT = 1e-3
@@ -129,11 +138,15 @@ class InformationChooser:
         noise: the wrench noise the sensor is known to have, as a fraction (0 = the models' floors only).
         shortlist: how many of the robust-and-new rule's best are scored.
         hypotheses: drawn from the belief; kept: of them, drawn again by the past pokes' weight.
+        observations: ``() -> {action index: ActionObservation}``, the measured pokes so far (their
+            lines of action weigh the hypotheses too); None: the joints alone.
     """
 
     def __init__(self, scene, objects: dict, config, rng: np.random.Generator, *, noise: float = 0.0,
-                 shortlist: int = 16, hypotheses: int = 512, kept: int = 48):
-        self.scene, self.objects, self.rng = scene, objects, rng
+                 shortlist: int = 16, hypotheses: int = 512, kept: int = 48,
+                 observations: Callable[[], dict[int, ActionObservation]] | None = None):
+        self.scene, self.objects, self.config, self.rng = scene, objects, config, rng
+        self.observations = observations
         self.base = TargetChooser(scene, rng)
         self.shortlist, self.n_hypotheses, self.n_kept = shortlist, hypotheses, kept
         self.W_T_Et = scene.robot.arm("tool").fk(scene.q_tool)
@@ -159,11 +172,13 @@ class InformationChooser:
         return out
 
     def past_weights(self, hyp: dict[str, np.ndarray], beliefs: dict[str, PoseBelief], done: list) -> np.ndarray:
-        """``(M,)`` each hypothesis' likelihood under the pokes made so far (normalised), from the joints
-        alone: where each measured poke's guarded move stopped (``travel``) against where the
-        hypothesis says the probe would have met the tool."""
+        """``(M,)`` each hypothesis' likelihood under the pokes made so far (normalised): where each
+        measured poke's guarded move stopped (``travel``, from the joints) against where the hypothesis
+        says the probe would have met the tool, and how far that contact lies from the poke's
+        measured lines of action (with ``observations``; ``done[k]`` is the episode's action ``k``)."""
         logw = np.zeros(len(hyp["tool"]))
-        for d in done:
+        measured = self.observations() if self.observations is not None else {}
+        for k, d in enumerate(done):
             if not d.measured:
                 continue
             plan = d.plan
@@ -172,9 +187,17 @@ class InformationChooser:
                 feature_O = probe_feature_O(self.scene.probe, plan.target, R.T @ plan.push_W)
             except ConfigError:  # no side to press with under today's belief: this poke weighs nothing
                 continue
-            hit, travel, _ = _paths(self.scene, plan.W_T_E_start, feature_O, plan.push_W, hyp["tool"], hyp["probe"],
-                                    self.W_T_Et)
+            hit, travel, start = _paths(self.scene, plan.W_T_E_start, feature_O, plan.push_W, hyp["tool"],
+                                        hyp["probe"], self.W_T_Et)
             logw += np.where(hit, -0.5 * ((travel - d.travel) / PAST_TRAVEL_SIGMA) ** 2, np.log(MISS_WEIGHT))
+            if k in measured:
+                # The estimator's own model of the measured lines (the refinement's), so that the two agree.
+                lines = _Problem(self.objects, [measured[k]], self.config)
+                contact = start + travel[:, None] * plan.push_W
+                for arm in ARMS:
+                    r = (contact - lines.line_point[arm][0]) @ lines.line_basis[arm][0].T
+                    sigma = max(float(lines.line_sigma[arm][0]), PAST_LINE_SIGMA)
+                    logw += np.where(hit, -0.5 * np.sum((r / sigma) ** 2, axis=1), 0.0)
         w = np.exp(logw - logw.max())
         return w / w.sum()
 
