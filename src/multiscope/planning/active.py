@@ -7,13 +7,14 @@ current belief, and the one expected to shrink the belief most is chosen.
 
 - **Hypotheses.** Paired tool and probe poses: ``hypotheses`` draws from each
   object's belief (its mean and covariance, inside the prior box), weighed by what
-  the pokes made so far say from the joints alone (where each guarded move stopped,
-  against where the hypothesis says it would have: :data:`PAST_TRAVEL_SIGMA`), then
-  ``kept`` of them drawn by that weight, and by how far the contact the hypothesis
-  puts there lies from the lines of action both wrists measured (the estimator's own
-  lines and spreads, at least :data:`PAST_LINE_SIGMA`). The belief's covariance is per object; the
-  weighing restores what the pokes made tie between the two (one poke fixes the
-  tool's face against the probe's tip, not either alone).
+  the pokes made so far say, then ``kept`` of them drawn by that weight. A poke
+  weighs a hypothesis by where its guarded move stopped against where the
+  hypothesis says it would have (:data:`PAST_TRAVEL_SIGMA`), and by how far the
+  contact the hypothesis puts there lies from the lines of action both wrists
+  measured (the estimator's own lines and spreads, at least :data:`PAST_LINE_SIGMA`).
+  The belief's covariance is per object; the weighing restores what the pokes tie
+  between the two (one poke fixes the tool's face against the probe's tip, not
+  either alone).
 - **Outcomes.** Under each hypothesis the probe's feature (its tip, or its side for
   a flank poke) moves from the planned stand-off along the push until it meets the
   tool as the hypothesis places it (a ray against the tool's mesh): whether it
@@ -37,14 +38,14 @@ worse pokes on the unseen spatula (docs/pokes.md): it counts a bit of the
 probe's rotation the same as a centimetre of the tool's offset.
 
 Nothing here reads a true pose: only the belief, the models, and what the robot's
-own joints read during the pokes made so far.
+own joints and wrists read during the pokes made so far.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
 from collections.abc import Callable
+
+import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.errors import ConfigError
