@@ -55,7 +55,6 @@ from multiscope.robot.hand import GraspRule
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
 
-
 @dataclass(frozen=True)
 class _Scales:
     """Per-action loss scales: the configured ones, widened by the stated sensor noise."""
