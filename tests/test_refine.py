@@ -78,6 +78,25 @@ def test_analytic_jacobian_matches_finite_differences_away_from_kinks(problem, c
     assert compared > 0.97 * 6 * J.size
 
 
+def test_the_residual_memo_answers_for_the_point_asked_even_when_the_caller_reuses_its_array(problem):
+    """The residuals and Jacobian share one evaluation per point: asking at another point, or at the same
+    array changed in place (a solver's work buffer), must evaluate there, never return the last point's."""
+    objects, observations, truth, config = problem
+    p = _Problem(objects, observations, config)
+    x1 = np.concatenate([TRUTH["tool"], TRUTH["probe"], truth.contact_points_W.ravel()])
+    x2 = x1 + np.concatenate([[0.002, -0.001, 0.02, -0.001, 0.002, -0.03], np.full(15, 0.0005)])
+    fresh = {k: _Problem(objects, observations, config)._terms(x, True) for k, x in (("1", x1), ("2", x2))}
+    assert np.abs(fresh["1"][0] - fresh["2"][0]).max() > 1.0  # the two points differ by whole sigmas
+    np.testing.assert_array_equal(p.jacobian(x1), fresh["1"][1].reshape(40, -1))
+    np.testing.assert_array_equal(p.residuals(x2), fresh["2"][0].ravel())
+    np.testing.assert_array_equal(p.jacobian(x1), fresh["1"][1].reshape(40, -1))
+    buffer = x1.copy()
+    np.testing.assert_array_equal(p.residuals(buffer), fresh["1"][0].ravel())
+    buffer[:] = x2  # the same array, new values
+    np.testing.assert_array_equal(p.jacobian(buffer), fresh["2"][1].reshape(40, -1))
+    np.testing.assert_array_equal(p.residuals(buffer), fresh["2"][0].ravel())
+
+
 def test_residuals_at_the_truth_are_small_and_refine_stays_there_with_a_bounded_covariance(problem):
     objects, observations, truth, config = problem
     p = _Problem(objects, observations, config)

@@ -187,11 +187,20 @@ class _Problem:
             jac[:, 6 + k, off + 2] = np.where(active, -dcos / sin, 0.0) / sigma_a
         return res, jac
 
+    def _evaluated(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``_terms(x, True)``, kept for the last ``x``: the solver asks for the Jacobian at the point whose
+        residuals it has just evaluated, and the surfaces and cones (the costly part) are the same for both.
+        The Jacobian's own rows add little, so every evaluation computes them."""
+        memo = getattr(self, "_memo", None)
+        if memo is None or not np.array_equal(memo[0], x):
+            memo = self._memo = (np.array(x, copy=True), *self._terms(x, True))
+        return memo[1], memo[2]
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        return self._terms(x, False)[0].ravel()
+        return self._evaluated(x)[0].ravel()
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        return self._terms(x, True)[1].reshape(8 * self.n, -1)
+        return self._evaluated(x)[1].reshape(self.rows * self.n, -1)
 
     def point_residuals(self, poses: dict[str, np.ndarray], points_W: np.ndarray, poke: np.ndarray,
                         cones: bool = True) -> np.ndarray:
@@ -367,8 +376,6 @@ class _WrenchProblem(_Problem):
             jac[:, 14 + k, off + 2] = np.einsum("nj,nj->n", d_angle_dfO, f_E @ dRT.T)
         return res, jac
 
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
-        return self._terms(x, True)[1].reshape(16 * self.n, -1)
 
 
 def refine(objects: dict, observations: list, start: dict[str, np.ndarray], config,

@@ -227,6 +227,11 @@ def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np
     return distance, gradient
 
 
+#: The trilinear cell's eight corners as (i, j, k) offsets, and the sign of each weight's derivative.
+_CORNER_BITS = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)], dtype=np.int64)
+_CORNER_SIGNS = np.where(_CORNER_BITS == 1, 1.0, -1.0)
+
+
 class GridSDF:
     """Grid signed distance with trilinear interpolation (see the module docstring).
 
@@ -284,18 +289,17 @@ class GridSDF:
         u = (np.clip(points, self.box_min, self.box_max) - self.origin) / self.resolution
         i0 = np.minimum(np.floor(u).astype(np.int64), shape - 2)
         f = u - i0
-        d = self.table[..., 0]
+        # The eight cell corners at once: per-axis weights w (N, 8, 3), the nodes' distances (N, 8).
+        idx = i0[:, None, :] + _CORNER_BITS[None]
+        node = self.table[idx[..., 0], idx[..., 1], idx[..., 2], 0].astype(np.float64)
+        w = np.where(_CORNER_BITS[None], f[:, None, :], 1.0 - f[:, None, :])
+        weight = w.prod(axis=2)
         value = np.zeros(len(points))
-        deriv = np.zeros((len(points), 3))
-        for corner in range(8):
-            bits = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
-            w = np.where(bits, f, 1.0 - f)  # (N, 3) per-axis weights
-            node = d[i0[:, 0] + bits[0], i0[:, 1] + bits[1], i0[:, 2] + bits[2]].astype(np.float64)
-            value += node * w.prod(axis=1)
-            sign = np.where(bits, 1.0, -1.0)
-            for axis in range(3):
-                others = np.prod(np.delete(w, axis, axis=1), axis=1)
-                deriv[:, axis] += node * sign[axis] * others
+        for corner in range(8):  # summed in corner order, as the grid's own query
+            value += node[:, corner] * weight[:, corner]
+        # d/du_a of prod_b w_b = sign_a * prod_{b != a} w_b
+        others = np.stack([w[..., 1] * w[..., 2], w[..., 0] * w[..., 2], w[..., 0] * w[..., 1]], axis=2)
+        deriv = np.einsum("nc,nca->na", node, _CORNER_SIGNS[None] * others)
         return value, deriv / self.resolution
 
     def to_arrays(self) -> dict[str, np.ndarray]:
