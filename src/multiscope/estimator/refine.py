@@ -83,6 +83,7 @@ class _Problem:
 
     rows = 8
     per_poke = 3
+    _memo: tuple | None = None  # (x, residuals, Jacobian) of the last point evaluated
 
     def __init__(self, objects, observations, config, levers: dict[str, np.ndarray] | None = None):
         self.objects, self.config = objects, config
@@ -191,7 +192,7 @@ class _Problem:
         """``_terms(x, True)``, kept for the last ``x``: the solver asks for the Jacobian at the point whose
         residuals it has just evaluated, and the surfaces and cones (the costly part) are the same for both.
         The Jacobian's own rows add little, so every evaluation computes them."""
-        memo = getattr(self, "_memo", None)
+        memo = self._memo
         if memo is None or not np.array_equal(memo[0], x):
             memo = self._memo = (np.array(x, copy=True), *self._terms(x, True))
         return memo[1], memo[2]
@@ -375,7 +376,6 @@ class _WrenchProblem(_Problem):
                 jac[i, 14 + k, 9 + 6 * i:12 + 6 * i] = d_angle_df[i]
             jac[:, 14 + k, off + 2] = np.einsum("nj,nj->n", d_angle_dfO, f_E @ dRT.T)
         return res, jac
-
 
 
 def refine(objects: dict, observations: list, start: dict[str, np.ndarray], config,

@@ -295,7 +295,7 @@ class GridSDF:
         w = np.where(_CORNER_BITS[None], f[:, None, :], 1.0 - f[:, None, :])
         weight = w.prod(axis=2)
         value = np.zeros(len(points))
-        for corner in range(8):  # summed in corner order, as the grid's own query
+        for corner in range(8):  # corner by corner, in order: the same value to the bit as a per-corner loop
             value += node[:, corner] * weight[:, corner]
         # d/du_a of prod_b w_b = sign_a * prod_{b != a} w_b
         others = np.stack([w[..., 1] * w[..., 2], w[..., 0] * w[..., 2], w[..., 0] * w[..., 1]], axis=2)
