@@ -34,7 +34,9 @@ MODELS = {"tool": load_model("wrench"), "probe": load_model("probe")}
 
 
 def _config(seed: int) -> EstimatorConfig:
-    return EstimatorConfig(seed=seed, **UNCHANGED["config"])
+    # Recorded before the fit test (estimator/consistency.py), which widens an inconsistent belief and so
+    # changes later plans: with it off, the loop must give what it gave then.
+    return EstimatorConfig(seed=seed, consistency_alpha=0.0, **UNCHANGED["config"])
 
 
 def _poses(estimate) -> list[float]:

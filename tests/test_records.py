@@ -39,7 +39,8 @@ def _fresh_result():
     case = unchanged["cases"][OLD["estimate"]["case"]]
     episode = episode_from_dict(case["episode"])
     models = {"tool": load_model("wrench"), "probe": load_model("probe")}
-    config = EstimatorConfig(seed=case["seed"], **unchanged["config"])
+    # The fit test (estimator/consistency.py) came after these were recorded: off, the estimates are the old ones.
+    config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, **unchanged["config"])
     estimates, driver = estimate_episode(episode, models, config)
     return EstimateResult.from_estimates(estimates, config, tolerance=Tolerance(*OLD["estimate"]["tolerance"]),
                                          robot=episode.robot_config(), skipped=driver.skipped,
@@ -51,9 +52,22 @@ def fresh_result():
     return _fresh_result()
 
 
+def _without_new_keys(record: dict) -> dict:
+    """A record without what the fit test added after the old records were written: each step's ``fit``
+    (a trial record), the result's ``fit.chi2_test`` and the configuration's ``consistency_alpha`` and
+    ``filter_belief``."""
+    out = json.loads(json.dumps(record))
+    for step in out.get("steps", []):
+        step.pop("fit", None)
+    out.get("fit", {}).pop("chi2_test", None)
+    for key in ("consistency_alpha", "filter_belief"):
+        out.get("config", {}).pop(key, None)
+    return out
+
+
 def _without_frames(record: dict) -> dict:
     """A version 3 result as version 2 wrote it: no E_T_O or ee_T_O."""
-    out = json.loads(json.dumps(record))
+    out = _without_new_keys(record)
     out["version"] = 2
     for entry in [s[arm] for s in out["steps"] for arm in ARMS] + [out["final"][arm] for arm in ARMS]:
         entry.pop("E_T_O")
@@ -117,12 +131,14 @@ def test_a_trial_record_reads_back_exactly_and_a_fresh_one_is_the_old_json():
     record = TrialRecord.from_dict(old, "old.json")
     assert json.dumps(record.to_dict(), indent=1) == json.dumps(old, indent=1)
     assert TrialRecord.from_dict(record.to_dict(), "again") == record
-    fresh = run_trial(TrialSpec(**OLD["trial"]["spec"]), EstimatorConfig(seed=0, **OLD["trial"]["config"]))
+    fresh = run_trial(TrialSpec(**OLD["trial"]["spec"]),
+                      EstimatorConfig(seed=0, consistency_alpha=0.0, **OLD["trial"]["config"]))
     typed = TrialRecord.from_dict(fresh, "fresh")
     assert typed.to_dict() == fresh and TrialRecord.from_dict(typed.to_dict(), "fresh") == typed
     if fingerprint() != OLD["fingerprint"]:
         pytest.skip("recorded in another numeric environment (tests/fingerprint.py): bit-for-bit holds only in one")
-    assert json.dumps(comparable(fresh), indent=1) == json.dumps(comparable(old), indent=1)
+    assert json.dumps(comparable(_without_new_keys(fresh)), indent=1) == \
+        json.dumps(comparable(_without_new_keys(old)), indent=1)
 
 
 @pytest.mark.parametrize("edit, needles", [

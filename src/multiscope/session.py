@@ -230,7 +230,7 @@ class PokeSession:
         from multiscope.estimator.credible import more_pokes_needed
 
         return (self.until is not None and self.last is not None and self.last.covariance is not None
-                and not more_pokes_needed(self.last.covariance, self.until))
+                and not more_pokes_needed(self.last.covariance, self.until, self.consistent))
 
     def next_poke(self) -> PlannedPoke | None:
         """The next poke to execute, or None: the budget is spent, or the belief fits ``until``.
@@ -287,12 +287,18 @@ class PokeSession:
         return step
 
     def more_pokes_needed(self, tolerance) -> bool:
-        """Whether a 90 % region still reaches beyond ``tolerance`` (True before any estimate)."""
+        """Whether a 90 % region still reaches beyond ``tolerance``, or the pokes fit no pose of the belief
+        (True before any estimate)."""
         from multiscope.estimator.credible import more_pokes_needed
 
         if self.last is None or self.last.covariance is None:
             return True
-        return more_pokes_needed(self.last.covariance, tolerance)
+        return more_pokes_needed(self.last.covariance, tolerance, self.consistent)
+
+    @property
+    def consistent(self) -> bool:
+        """Whether the pokes so far pass the fit test (:mod:`multiscope.estimator.consistency`; True untested)."""
+        return self.last is None or self.last.fit is None or bool(self.last.fit.consistent)
 
     def observations_used(self) -> list:
         """The observations the estimate rests on, in order."""

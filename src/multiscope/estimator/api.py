@@ -41,7 +41,9 @@ MAX_SCORE_PER_ACTION = 20.0
 
 def fit_report(estimates: list[ActionEstimate]) -> dict:
     """How well the final estimate explains the data: ``score``, ``actions``, ``score_per_action``,
-    ``limit_per_action`` (:data:`MAX_SCORE_PER_ACTION`), ``fits`` and, when it does not, ``warning``.
+    ``limit_per_action`` (:data:`MAX_SCORE_PER_ACTION`), ``fits`` and, when it does not, ``warning``;
+    ``chi2_test``, the refined fit's chi-square test (:class:`~multiscope.estimator.consistency.FitTest`), when
+    a refinement ran.
 
     An infinite final score (no candidate pair was a valid grasp) never fits.
     """
@@ -52,6 +54,10 @@ def fit_report(estimates: list[ActionEstimate]) -> dict:
     report = {"score": score if np.isfinite(score) else None, "actions": n,
               "score_per_action": per_action if np.isfinite(per_action) else None,
               "limit_per_action": MAX_SCORE_PER_ACTION, "fits": fits}
+    last_test = estimates[-1].fit if estimates else None
+    if last_test is not None:
+        # The refined fit's chi-square test against the stated noise (estimator/consistency.py).
+        report["chi2_test"] = last_test.to_dict()
     if not fits:
         shown = f"{per_action:.1f} per action" if np.isfinite(per_action) else "infinite (no valid grasp)"
         report["warning"] = (f"the data fit no pose well: the final score is {shown}, far above the "

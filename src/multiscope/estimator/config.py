@@ -293,6 +293,17 @@ class EstimatorConfig:
         (0.003, 0.003, float(np.deg2rad(3.0))), "refinement", "m, m, rad",
         "Modes farther apart than this in either object are distinct (the filter's refined, the search's handed on).")
     # The grid SDF's error near sharp features (up to ~0.4 mm), a probe tip finer than the grid.
+    # What a filter without the refinement reports as its belief: posterior.Posterior.filter_belief.
+    filter_belief: Literal["refined", "particles"] = _key(
+        "refined", "refinement", "—",
+        "Without the refinement (refine off), the belief reported about the filter's estimate: a refinement "
+        "started from it, its covariance (widened by the fit test) and its offset from the estimate (refined), "
+        "or the final particles' weighted covariance (particles: collapsed, as the paper's).")
+    # Tested on the refinement's whitened residuals: estimator/consistency.py.
+    consistency_alpha: _number(ge=0.0, le=0.5) = _key(
+        0.01, "refinement", "—",
+        "The chi-square test's false-alarm rate: below this p-value the pokes fit no pose of the belief, and it is "
+        "widened (0: never test).")
     covariance_floor: Noise3 = _key(
         (0.0005, 0.0005, float(np.deg2rad(0.5))), "models", "m, m, rad",
         "What the models themselves leave uncertain (x, z, theta), added to a reported covariance.")

@@ -102,8 +102,11 @@ def region_90(covariance: np.ndarray) -> dict:
     }
 
 
-def more_pokes_needed(covariances: dict[str, np.ndarray], tolerance: Tolerance) -> bool:
-    """Whether either object's 90 % region still reaches beyond ``tolerance``."""
+def more_pokes_needed(covariances: dict[str, np.ndarray], tolerance: Tolerance, consistent: bool = True) -> bool:
+    """Whether either object's 90 % region still reaches beyond ``tolerance``, or the pokes failed their fit
+    test (``consistent`` False: :mod:`multiscope.estimator.consistency`; no region is trusted then)."""
+    if not consistent:
+        return True
     for cov in covariances.values():
         region = region_90(cov)
         if region["translation_radius"] > tolerance.translation or region["rotation_half_width"] > tolerance.rotation:

@@ -78,6 +78,8 @@ class ActionEstimate:
         runtime_s: seconds spent on this action.
         stage_s: stage -> seconds spent in it during this action (cpfgrasp, pair_losses,
             resample_noise, joint_search, refine).
+        covariance: arm -> ``(3, 3)`` the belief's covariance from the joint refinement (None without one).
+        fit: the chi-square test of the refined fit (:class:`~multiscope.estimator.consistency.FitTest`).
     """
 
     poses: dict[str, np.ndarray]
@@ -92,6 +94,7 @@ class ActionEstimate:
     action: int = -1  # the episode action it follows
     covariance: dict[str, np.ndarray] | None = None  # arm -> (3, 3), from the joint refinement
     refined: bool = False
+    fit: object | None = None  # the refined fit's FitTest (estimator/consistency.py), when a refinement ran
 
 
 @dataclass

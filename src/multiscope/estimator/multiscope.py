@@ -204,6 +204,8 @@ class MultiScope:
         if c.refine:
             estimate, carried_poses = self.refine_estimate(estimate, carried.poses, memory, ev, score, poses,
                                                            state.refined, t_action)
+        elif c.filter_belief == "refined":
+            estimate = self.posterior.filter_belief(estimate, memory, t_action)
         new_state = FilterState(
             poses=carried_poses,
             memory=memory,

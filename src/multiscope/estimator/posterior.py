@@ -24,6 +24,7 @@ import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.estimator.config import EstimatorConfig
+from multiscope.estimator.consistency import fit_test
 from multiscope.estimator.filter_state import ActionEstimate, MemoryEntry, ObjectSetup, timed
 from multiscope.estimator.joint_search import distinct_modes, joint_search
 from multiscope.estimator.observations import ActionObservation
@@ -76,10 +77,13 @@ class Posterior:
                                              stage_s=stage_s)
         noisy = any(m.observation.sensor_sigma for m in memory)
         accepted = best is not None and (not noisy or best.max_residual <= c.refine_accept_residual)
-        new_poses, covariance = estimate.poses, estimate.covariance
+        new_poses, covariance, test = estimate.poses, estimate.covariance, None
         if best is not None:
+            # The pokes against the stated noise: a fit no pose near the best explains widens the belief.
+            test = fit_test(best.chi2, best.dof, c.consistency_alpha)
             centre = best.poses if accepted else estimate.poses
-            covariance = {arm: mixture_covariance(results, arm, centre[arm], c.covariance_floor) for arm in ARMS}
+            covariance = {arm: mixture_covariance(results, arm, centre[arm], c.covariance_floor, test.inflation)
+                          for arm in ARMS}
         if accepted:
             new_poses = {arm: best.poses[arm].copy() for arm in ARMS}
             # The refined pair joins the carried population in place of the worst.
@@ -90,9 +94,35 @@ class Posterior:
         timed(stage_s, "refine", t0)
         stage_s["refine"] -= stage_s.get("joint_search", 0.0)  # timed on its own
         refined = dataclasses.replace(estimate, poses=new_poses, covariance=covariance,
-                                      refined=estimate.refined or accepted, stage_s=stage_s,
+                                      refined=estimate.refined or accepted, stage_s=stage_s, fit=test,
                                       runtime_s=time.perf_counter() - t_action)
         return refined, carried_poses
+
+    def filter_belief(self, estimate: ActionEstimate, memory: list[MemoryEntry], t_action: float) -> ActionEstimate:
+        """The belief about the filter's own estimate when it is not refined (``refine`` off, ``filter_belief``
+        ``refined``): the estimate is kept, its covariance is that of a refinement started from it
+        (widened by its fit test, :mod:`multiscope.estimator.consistency`) plus the outer product of the
+        refined mode's offset from the estimate, and the models' floor.
+
+        The final particles' own covariance collapses (a few steps of resampling leave one pose
+        many times over), and the truth then lies outside its region at nearly every step; the
+        refined mode says where the pokes put the poses, and how far from the estimate that is.
+        """
+        c = self.config
+        t0 = time.perf_counter()
+        mode = refine(self.objects, [m.observation for m in memory], estimate.poses, c)
+        if mode is None:
+            return estimate
+        test = fit_test(mode.chi2, mode.dof, c.consistency_alpha)
+        covariance = {}
+        for arm in ARMS:
+            d = mode.poses[arm] - estimate.poses[arm]
+            covariance[arm] = (np.diag(np.asarray(c.covariance_floor, dtype=float) ** 2)
+                               + test.inflation * mode.covariance_of(arm) + np.outer(d, d))
+        stage_s = dict(estimate.stage_s)
+        timed(stage_s, "belief", t0)
+        return dataclasses.replace(estimate, covariance=covariance, fit=test, stage_s=stage_s,
+                                   runtime_s=time.perf_counter() - t_action)
 
     def modes(self, ev: PairEvaluation, score: np.ndarray, poses: dict[str, np.ndarray], k: int) -> list[dict]:
         """Up to ``k`` distinct pairs of the final population, best first (apart by ``mode_separation`` in either object)."""
@@ -221,7 +251,8 @@ def point_estimate(ev: PairEvaluation, score: np.ndarray, poses: dict[str, np.nd
                           action)
 
 
-def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray, floor) -> np.ndarray:
+def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray, floor,
+                       inflation: float = 1.0) -> np.ndarray:
     """``(3, 3)`` the belief's covariance about ``centre``: the refinements as a mixture of Laplace modes.
 
     Each result ``k`` is a Gaussian ``N(mu_k, C_k)`` of weight ``exp(-cost_k)`` (its
@@ -230,12 +261,16 @@ def mixture_covariance(results: list[Refinement], arm: str, centre: np.ndarray, 
     ``centre`` is ``sum_k w_k (C_k + d_k d_k^T)`` with ``d_k = mu_k - centre``.
     The models' own floor ``floor`` (m, m, rad; ``EstimatorConfig.covariance_floor``) is added: a collapsed particle set, or
     one sharp mode, is not a belief.
+
+    ``inflation`` (the variance factor ``s^2`` of a failed fit test, :mod:`multiscope.estimator.consistency`)
+    forms the belief as if the sensor noise were ``s^2`` times larger: each mode's covariance times ``s^2``,
+    the weights tempered to ``exp(-cost / s^2)``.
     """
     costs = np.array([r.cost for r in results])
-    w = np.exp(-(costs - costs.min()))
+    w = np.exp(-(costs - costs.min()) / inflation)
     w /= w.sum()
     out = np.diag(np.asarray(floor, dtype=float) ** 2)
     for wk, r in zip(w, results):
         d = r.poses[arm] - centre
-        out = out + wk * (r.covariance_of(arm) + np.outer(d, d))
+        out = out + wk * (inflation * r.covariance_of(arm) + np.outer(d, d))
     return out

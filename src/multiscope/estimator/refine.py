@@ -53,6 +53,10 @@ class Refinement:
         rms: root mean square of the whitened residuals.
         max_residual: the largest whitened residual (a poke the mode does not explain).
         success: the solver converged.
+        chi2: the sum of the squared whitened residuals of the measurements (not the robust cost).
+        dof: its effective degrees of freedom: the measuring rows (a friction cone's hinge only where it is
+            active) less the parameters the pokes determine (the hat matrix's trace; a pose direction the
+            pokes leave open is not counted); <= 0 when the pokes cannot over-determine the fit.
     """
 
     poses: dict[str, np.ndarray]
@@ -62,6 +66,8 @@ class Refinement:
     rms: float
     max_residual: float
     success: bool
+    chi2: float = 0.0
+    dof: float = 0.0
 
     def covariance_of(self, arm: str) -> np.ndarray:
         k = 0 if arm == "tool" else 3
@@ -149,12 +155,21 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
     J = problem.jacobian(result.x) * np.sqrt(weight)[:, None]
     H = J.T @ J
     H[:6, :6] += np.diag(3.0 / half**2)  # the uniform prior box's variance, half_width^2 / 3
+    prior_precision = 3.0 / half**2
     try:
         cov = np.linalg.inv(H)[:6, :6]
     except np.linalg.LinAlgError:
         cov = np.diag(half**2 / 3.0)
     r = r[:n_meas]  # the measurements' residuals, without the prior's
+    # The fit test's degrees of freedom: the rows that measure (a friction cone's hinge only where it
+    # is active) less the parameters the pokes determine, counted as the trace of the hat matrix
+    # (n_params - tr(C P), P the prior's precision): a pose direction the pokes leave open absorbs no
+    # residual, so it is not counted as fitted.
+    hinge = r.reshape(problem.n, rows)[:, -2:]
+    measuring = (rows - 2) * problem.n + int(np.count_nonzero(hinge))
+    fitted = len(x0) - float(np.sum(np.diag(cov) * prior_precision))
     return Refinement(poses={arm: np.asarray(poses[arm]).copy() for arm in ARMS}, covariance=cov,
                       contacts_W=contacts.copy(), cost=float(result.cost), rms=float(np.sqrt(np.mean(r**2))),
-                      max_residual=float(np.abs(r).max()), success=bool(result.success))
+                      max_residual=float(np.abs(r).max()), success=bool(result.success),
+                      chi2=float(r @ r), dof=float(measuring - fitted))
 

@@ -302,7 +302,8 @@ class EstimateResult(Record):
         if tolerance is not None and final is not None:
             result.tolerance = {"translation_m": tolerance.translation, "rotation_rad": tolerance.rotation}
             result.more_pokes_needed = more_pokes_needed(
-                {arm: np.asarray(steps[-1].arm(arm).covariance) for arm in ARMS}, tolerance)
+                {arm: np.asarray(steps[-1].arm(arm).covariance) for arm in ARMS}, tolerance,
+                fit.get("chi2_test", {}).get("consistent", True))
         if skipped is not None:
             result.skipped = [Skipped(int(a), why) for a, why in skipped]
         if episode is not None:

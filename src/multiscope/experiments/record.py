@@ -11,7 +11,9 @@ JSON layout (``"format": "multiscope.trial"``, version :data:`TRIAL_VERSION`), k
      "world" (only outside the ideal world)}
 
     STEP = {"action", "name", "contact", "slipped", "used", "memory_dropout", "runtime_s", "stage_s",
-            "skipped" (why not used), "detail" (what the poke touched), "tool": ARM, "probe": ARM,
+            "skipped" (why not used), "detail" (what the poke touched),
+            "fit" (the refined fit's chi-square test: chi2, dof, p_value, consistent, inflation),
+            "tool": ARM, "probe": ARM,
             "weights" (left out by a sweep that keeps no particles)}
     ARM  = {"estimate": [x, z, theta] | null (before any estimate), "spread", "covariance", "nees", "in_90",
             "trans_err_cm" (cm), "rot_err_deg" (signed deg), "particles" ((P, 3); left out likewise)}
@@ -88,6 +90,7 @@ class TrialStep(Record):
     stage_s: dict = field_of(obj(E), required=False)
     skipped: str = field_of(text(E), required=False)
     detail: str = field_of(text(E), required=False)
+    fit: dict = field_of(obj(E), required=False)
     tool: TrialArm = field_of(record_of(TrialArm))
     probe: TrialArm = field_of(record_of(TrialArm))
     weights: list = field_of(array(E, (-1,)), required=False)

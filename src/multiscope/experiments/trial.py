@@ -142,6 +142,7 @@ def _step(a: int, executed, est: ActionEstimate | None, current: ActionEstimate 
                      runtime_s=est.runtime_s if est is not None else 0.0,
                      stage_s=dict(est.stage_s) if est is not None else {},
                      skipped=why if why else ABSENT, detail=info["detail"] if info.get("detail") else ABSENT,
+                     fit=current.fit.to_dict() if current is not None and current.fit is not None else ABSENT,
                      tool=arms["tool"], probe=arms["probe"],
                      weights=current.weights.tolist() if current is not None else [])
     if on_action is not None:
