@@ -1,6 +1,7 @@
 """Accuracy over many seeds with random true offsets, beside the paper's figures.
 
     python benchmarks/accuracy.py --tool wrench --trials 10 --out out/accuracy [--aim estimate|nominal|truth]
+    python benchmarks/accuracy.py --actions 10 --until 0.19cm,1deg --noise 0.05 --first-seed 3000 --trials 50
 
 Every finished trial is written to OUT/trials/ as it completes; rerunning the
 same command resumes where it stopped. Prints mean ± stdev of the final errors
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from multiscope import files
 from multiscope.estimator.config import EstimatorConfig, Losses, load_config
+from multiscope.estimator.credible import Tolerance
 from multiscope.experiments.runner import format_comparison, paper_row, run_trials, summarize_trials
 from multiscope.experiments.trial import TrialSpec
 
@@ -36,14 +38,18 @@ def main() -> None:
     p.add_argument("--choice", choices=("robust", "information", "random"), default="robust",
                    help="with --actions N: pick each poke robust-and-new (default), by expected information gain "
                         "(--active), or at random among those the belief predicts to touch")
+    p.add_argument("--until", help="stop each trial's poking once both 90 %% regions fit this tolerance and the pokes "
+                                   "pass the fit test, e.g. 0.19cm,1deg (with --actions N: at most N pokes)")
+    p.add_argument("--world", default="ideal", help="the simulated world: ideal (default), realistic or a world file")
     p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     p.add_argument("--config", type=Path, help="estimator configuration overriding the defaults (YAML or JSON)")
     p.add_argument("--out", type=Path, default=Path("out/accuracy"))
     args = p.parse_args()
 
     actions = args.actions if args.actions == "named" else int(args.actions)
+    until = Tolerance.parse(args.until, "--until") if args.until else None
     specs = [TrialSpec(tool=args.tool, seed=s, random_offset=not args.zero_offset, noise=args.noise, aim=args.aim,
-                       actions=actions, choice=args.choice)
+                       actions=actions, choice=args.choice, until=until, world=args.world)
              for s in range(args.first_seed, args.first_seed + args.trials)]
     losses = Losses.from_letters(args.losses)
     base = load_config(args.config) if args.config else EstimatorConfig()
@@ -88,6 +94,20 @@ def main() -> None:
         t, q = row["tool"], row["probe"]
         print(f"  poke {i + 1}: {t['trans_cm']['mean']:.2f} / {t['rot_deg']['mean_abs']:.2f} | "
               f"{q['trans_cm']['mean']:.2f} / {q['rot_deg']['mean_abs']:.2f}   ({100 * row['contact_rate']:.0f}%)")
+    tail = summary["tail"]
+    print("\ntail (median / p95 / max): " + "; ".join(
+        f"{arm} {tail[arm]['trans_cm']['median']:.2f} / {tail[arm]['trans_cm']['p95']:.2f} / "
+        f"{tail[arm]['trans_cm']['max']:.2f} cm, {tail[arm]['rot_deg']['median']:.2f} / {tail[arm]['rot_deg']['p95']:.2f}"
+        f" / {tail[arm]['rot_deg']['max']:.2f} deg" for arm in ("tool", "probe")))
+    print(f"off (beyond 0.5 cm or 3 deg): {tail['off']} of {tail['trials']}; confidently wrong: "
+          f"{tail['confidently_wrong']['count']} {tail['confidently_wrong']['seeds']}")
+    warned = tail.get("warned")
+    if warned:
+        print(f"more_pokes_needed for the task's tolerance at the last poke: {warned['failed_warned']} of "
+              f"{warned['failed']} failed tasks, {warned['succeeded_warned']} of {warned['succeeded']} succeeded ones")
+    pokes = [len(r["steps"]) for r in records if not r.get("failed")]
+    if pokes:
+        print(f"pokes per trial: mean {sum(pokes) / len(pokes):.2f}, max {max(pokes)}")
     print(f"runtime per trial: {summary['runtime_s']['mean']:.1f} ± {summary['runtime_s']['std']:.1f} s")
     print(f"records: {args.out / 'trials'}")
 

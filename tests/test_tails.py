@@ -33,9 +33,34 @@ def test_quantiles_counts_and_confident_failures():
     assert tail["confidently_wrong"] == {"count": 1, "seeds": [2]}
     summary = {"rows": [{"row": "5%", "ours": {"tail": tail}}]}
     line = next(l for l in tail_lines(summary) if l.startswith("| `5%`"))
-    assert "0.25 / " in line and "/ 1.40 |" in line and "| 3/4 | 1 |" in line
+    assert "0.25 / " in line and "/ 1.40 |" in line and "| 3/4 | 1 | — |" in line
 
 
 def test_no_finished_trial_gives_empty_quantiles():
     tail = tail_summary([_record(0, 0, 0, 0, 0, failed=True)])
     assert tail["trials"] == 0 and tail["tool"]["trans_cm"]["median"] is None and tail["confidently_wrong"]["count"] == 0
+
+
+def _task_record(success, tool_sd_m, tool_sd_deg, consistent=True):
+    """A record whose last step reports a tool covariance of these standard deviations (x, z; theta)."""
+    cov = np.diag([tool_sd_m**2, tool_sd_m**2, np.deg2rad(tool_sd_deg) ** 2]).tolist()
+    last = {"tool": {"covariance": cov}, "probe": {}, "fit": {"consistent": consistent}}
+    return {"task_success": success, "steps": [last]}
+
+
+def test_warned_counts_more_pokes_needed_for_the_task_tolerance_on_the_tools_region():
+    from multiscope.experiments.evaluate import TASK_TOLERANCE_DEG, TASK_TOLERANCE_M, task_warnings
+
+    # The 90 % disc's radius is sqrt(4.605) sd (2.15 sd); its rotation half-width sqrt(2.706) sd (1.64 sd).
+    wide = TASK_TOLERANCE_M / 2.0      # 2.15 x 0.95 mm: beyond 1.9 mm
+    narrow = TASK_TOLERANCE_M / 2.3    # 2.15 x 0.83 mm: inside
+    calm = TASK_TOLERANCE_DEG / 2.0    # 1.64 x 0.5 deg: inside
+    records = [_task_record(False, wide, calm),                    # failed, warned by the region
+               _task_record(False, narrow, calm, consistent=False),  # failed, warned by the fit test
+               _task_record(False, narrow, calm),                  # failed, not warned: a miss nothing told
+               _task_record(True, narrow, calm),                   # succeeded, not warned
+               _task_record(True, narrow, TASK_TOLERANCE_DEG),     # succeeded, warned by its rotation (1.64 deg)
+               {"task_success": None, "steps": [{}]}]              # no task: not counted
+    warned = task_warnings(records)
+    assert (warned["failed"], warned["failed_warned"], warned["succeeded"], warned["succeeded_warned"]) == (3, 2, 2, 1)
+    assert task_warnings([{"task_success": None, "steps": []}]) is None

@@ -102,6 +102,27 @@ def test_an_ft_bias_shifts_the_recorded_wrench_by_the_bias_and_nothing_else(idea
     _same_truth(t1, t0)
 
 
+def test_a_stated_sensor_is_the_episodes_covariance_and_changes_nothing_measured(ideal):
+    e0, t0 = ideal
+    world = _world(stated_sensor={"force_std_N": 0.16, "torque_std_Nm": 0.0052})
+    e1, t1 = _simulate(world)
+    assert e0.sensor_covariance == {}  # the ideal noiseless robot states nothing
+    expected = np.diag([0.16**2] * 3 + [0.0052**2] * 3)
+    for arm in ("tool", "probe"):
+        assert e1.sensor_covariance[arm].shape == (POKES, 6, 6)
+        np.testing.assert_allclose(e1.sensor_covariance[arm], np.broadcast_to(expected, (POKES, 6, 6)), rtol=1e-12,
+                                   atol=0)
+        assert e1.wrenches[arm].tolist() == e0.wrenches[arm].tolist()
+        assert e1.joint_positions[arm].tolist() == e0.joint_positions[arm].tolist()
+    _same_truth(t1, t0)
+    # With --noise the robot states both, in quadrature: the noise model's covariance plus the datasheet's.
+    e2, _ = _simulate(world, noise=0.05)
+    e3, _ = _simulate(None, noise=0.05)
+    for arm in ("tool", "probe"):
+        np.testing.assert_allclose(e2.sensor_covariance[arm] - e3.sensor_covariance[arm],
+                                   np.broadcast_to(expected, (POKES, 6, 6)), rtol=0, atol=1e-15)
+
+
 def _execute_same_plans(world):
     """The ideal world's planned pokes executed again in ``world``: (ideal measurements, world's, world's truth)."""
     from multiscope.robot.config import load_robot_config

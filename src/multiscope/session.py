@@ -6,9 +6,9 @@ A :class:`PokeSession` is what a robot's controller drives::
     while (poke := session.next_poke()) is not None:
         # go to poke.q_start, then a guarded move along poke.push_W for at most poke.max_travel
         measured = my_robot.execute(poke)          # -> Measurement (joints, widths, wrenches)
-        session.observe(poke, measured)
-        print(session.belief_summary())
-    result = session.estimates                      # one ActionEstimate (or a reason) per poke
+        step = session.observe(poke, measured)     # a StepResult: the estimate after it, or why none
+        print(step.estimate.poses if step.estimate is not None else step.skipped)
+    done = not session.more_pokes_needed(Tolerance(0.002, np.deg2rad(1.0)))   # regions fit, pokes consistent
 
 It holds what the robot knows and nothing else: its set-up (as it believes it), the
 two object models, the tool arm's joints (the tool arm holds still) and the gripper

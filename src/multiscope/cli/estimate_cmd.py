@@ -55,6 +55,11 @@ def _belief_line(est) -> str:
         pose, half = est.poses[arm], region_90(belief_covariance(est, arm))["half_widths"]
         parts.append(f"{arm} [{100 * pose[0]:.2f} ±{100 * half[0]:.2f} cm, {100 * pose[1]:.2f} ±{100 * half[1]:.2f} cm, "
                      f"{np.rad2deg(pose[2]):.2f} ±{np.rad2deg(half[2]):.2f}°]")
+    fit = getattr(est, "fit", None)
+    if fit is not None and not fit.consistent:
+        # The fit test failed (estimator/consistency.py): say so, and by how much the belief was widened.
+        parts.append(f"(the pokes fit no pose at the stated noise: chi2 {fit.chi2:.3g} on {fit.dof:.1f} dof, "
+                     f"p {fit.p_value:.1g}; belief widened x{np.sqrt(fit.inflation):.1f})")
     return "  ".join(parts)
 
 

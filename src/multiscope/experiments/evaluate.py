@@ -57,7 +57,37 @@ def tail_summary(records: list[dict]) -> dict:
                 wrong.add(r.get("seed"))
     out["off"] = sum(_off(r) for r in done)
     out["confidently_wrong"] = {"count": len(wrong), "seeds": sorted(wrong, key=str)}
+    out["warned"] = task_warnings(done)
     return out
+
+
+#: The bolt task's tolerance on the tool's pose: the jaw's clearance on each side of the head (1.9 mm) and,
+#: at the jaw's ~11 cm from the grasp, the turn that uses it (1 deg).
+TASK_TOLERANCE_M, TASK_TOLERANCE_DEG = 0.0019, 1.0
+
+
+def task_warnings(records: list[dict]) -> dict | None:
+    """Whether ``more_pokes_needed`` told the robot in time: over the trials with a task, those whose task
+    failed and those where it succeeded, how many ended with the tool's 90 % region beyond the task's
+    tolerance (:data:`TASK_TOLERANCE_M`, :data:`TASK_TOLERANCE_DEG`) or a failed fit test at the last step
+    (``more_pokes_needed`` yes). None without tasks."""
+    from multiscope.estimator.credible import Tolerance, more_pokes_needed
+
+    tolerance = Tolerance(TASK_TOLERANCE_M, np.deg2rad(TASK_TOLERANCE_DEG))
+    counts = {"failed": 0, "failed_warned": 0, "succeeded": 0, "succeeded_warned": 0}
+    for r in records:
+        if r.get("task_success") is None or not r.get("steps"):
+            continue
+        last = r["steps"][-1]
+        cov = (last.get("tool") or {}).get("covariance")
+        consistent = (last.get("fit") or {}).get("consistent", True)
+        warned = cov is None or more_pokes_needed({"tool": np.asarray(cov, dtype=float)}, tolerance, consistent)
+        kind = "succeeded" if r["task_success"] else "failed"
+        counts[kind] += 1
+        counts[f"{kind}_warned"] += int(warned)
+    if counts["failed"] + counts["succeeded"] == 0:
+        return None
+    return {"tolerance": {"translation_m": TASK_TOLERANCE_M, "rotation_deg": TASK_TOLERANCE_DEG}, **counts}
 
 
 def _off(record: dict) -> bool:

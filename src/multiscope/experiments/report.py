@@ -101,20 +101,26 @@ def _q(stats: dict) -> str:
 
 def tail_lines(summary: dict) -> list[str]:
     """The tail of each row: median / p95 / max of both objects' final errors, the trials off, the confidently wrong."""
-    from multiscope.experiments.evaluate import OFF_CM, OFF_DEG
+    from multiscope.experiments.evaluate import OFF_CM, OFF_DEG, TASK_TOLERANCE_DEG, TASK_TOLERANCE_M
 
     lines = [f"The tail (ours): median / p95 / max of the final error over the trials; *off*: trials ending beyond "
              f"{OFF_CM:g} cm or {OFF_DEG:g}° for either object; *confidently wrong*: off while the truth lies outside "
-             "the 90 % region reported at the last poke (their seeds in `summary.json`).", "",
-             "| row | tool cm | tool deg (abs) | probe cm | probe deg (abs) | off | confidently wrong |",
-             "|---|---|---|---|---|---|---|"]
+             "the 90 % region reported at the last poke (their seeds in `summary.json`); *warned*: of the trials "
+             "whose task failed (and of those where it succeeded), how many ended with `more_pokes_needed` yes for "
+             f"the task's tolerance ({1000 * TASK_TOLERANCE_M:g} mm, {TASK_TOLERANCE_DEG:g}° on the tool: the tool's "
+             "90 % region beyond it, or the pokes failing the fit test).", "",
+             "| row | tool cm | tool deg (abs) | probe cm | probe deg (abs) | off | confidently wrong | warned: failed, succeeded |",
+             "|---|---|---|---|---|---|---|---|"]
     for row in summary["rows"]:
         tail = row["ours"].get("tail")
         if not tail:
             continue
+        warned = tail.get("warned")
+        told = (f"{warned['failed_warned']}/{warned['failed']}, {warned['succeeded_warned']}/{warned['succeeded']}"
+                if warned else "—")
         lines.append(f"| `{row['row']}` | {_q(tail['tool']['trans_cm'])} | {_q(tail['tool']['rot_deg'])} | "
                      f"{_q(tail['probe']['trans_cm'])} | {_q(tail['probe']['rot_deg'])} | "
-                     f"{tail['off']}/{tail['trials']} | {tail['confidently_wrong']['count']} |")
+                     f"{tail['off']}/{tail['trials']} | {tail['confidently_wrong']['count']} | {told} |")
     return lines
 
 

@@ -205,7 +205,8 @@ class SimExecutor:
         self._q_tool.append(self.world.q["tool"].copy())
         q_true = {"tool": self._q_tool[-1], "probe": executed.q_probe}
         q_read = {arm: world.encoder_reading(arm, q_true[arm], k) for arm in ARMS}
-        wrench, cov = {}, {} if self.noise > 0 else None
+        stated = world.stated_covariance()
+        wrench, cov = {}, {} if self.noise > 0 or stated is not None else None
         force = {"tool": executed.force_W, "probe": -executed.force_W}
         for arm in ARMS:
             # The wrist's estimate: the true joint torques, through the robot's model at the joints it reads.
@@ -218,6 +219,8 @@ class SimExecutor:
             wrench[arm] = read
             if self.noise > 0:
                 cov[arm] = stated_covariance(read, self.noise, torque_floor_length=self.torque_floor)
+            if stated is not None:
+                cov[arm] = stated + cov.get(arm, 0.0)
         return Measurement(q=q_read, widths=dict(self.world.widths), wrench=wrench, covariance=cov,
                            travel=float(executed.travel), contact_detected=bool(executed.measured))
 

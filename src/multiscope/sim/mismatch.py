@@ -176,6 +176,13 @@ class WorldDraw:
             self._poke_record(poke, f"ft_noise_{arm}", noise)
         return g
 
+    def stated_covariance(self) -> np.ndarray | None:
+        """``(6, 6)`` the sensor covariance the robot states of its wrists (``stated_sensor``), or None."""
+        if not self.spec.on("stated_sensor"):
+            return None
+        return np.diag(np.repeat([self.spec.get("stated_sensor", "force_std_N"),
+                                  self.spec.get("stated_sensor", "torque_std_Nm")], 3) ** 2)
+
     def quantise(self, wrench: np.ndarray) -> np.ndarray:
         """``(6,)`` the reading at the sensor's resolution (unchanged when ``ft_quantisation`` is off)."""
         if not self.spec.on("ft_quantisation"):

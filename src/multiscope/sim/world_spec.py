@@ -26,6 +26,7 @@ Format (version 1)::
     friction:        {enabled: true, mu_range: [0.3, 0.7]}
     mesh:            {enabled: true, scale_std: 0.003, surface_offset_range_m: [-0.0002, 0.0002]}
     offsets:         {enabled: true, sigma_fraction: 0.5, y_std_m: 0.0005, tilt_std_deg: 0.5}
+    stated_sensor:   {enabled: true, force_std_N: 0.16, torque_std_Nm: 0.0052}
 
 Every source is optional (absent is off) and has its own switch ``enabled``; its magnitudes are
 required when it is on and checked when given. Unknown keys are refused. What each source
@@ -126,6 +127,11 @@ SOURCES: dict[str, tuple[str, dict]] = {
         "and always a small offset along E's y and a tilt out of the x-z plane",
         {"sigma_fraction": (_fraction, "of the prior's half-width"), "y_std_m": (_nonneg, "m"),
          "tilt_std_deg": (_nonneg, "deg")}),
+    "stated_sensor": (
+        "not a mismatch: what the robot states of its wrists' accuracy (a datasheet's repeatability and noise), "
+        "recorded as each poke's sensor covariance (added to --noise's); the drawn errors themselves stay in "
+        "the truth",
+        {"force_std_N": (_positive, "N"), "torque_std_Nm": (_positive, "N·m")}),
 }
 TOP_KEYS = ("format", "version", "name", "description", *SOURCES)
 

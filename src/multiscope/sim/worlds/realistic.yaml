@@ -1,6 +1,7 @@
 # A realistic world: two calibrated Franka Pandas whose wrists report Franka's own external-wrench estimate,
 # holding printed or machined objects. Every magnitude says where it comes from; "assumed" says why.
 # Grasp compliance (the object turning in the fingers under a poke's moment) is not simulated yet.
+# stated_sensor is not a mismatch: it is what the simulated robot states of its own sensors.
 format: multiscope.world
 version: 1
 name: realistic
@@ -91,3 +92,11 @@ offsets:
   # object leave a tilt out of the x-z plane of ~0.5 deg.
   y_std_m: 0.0005
   tilt_std_deg: 0.5
+
+stated_sensor:
+  enabled: true
+  # What the robot itself states of its wrists, as each poke's Sigma_m (not a mismatch: a robot knows its
+  # datasheet, not its drawn errors): the Panda's force repeatability 0.15 N, its noise 0.035 N and a poke's
+  # drift 0.04 N in quadrature (0.16 N); the torque's 0.005, 0.001 and 0.001 N·m likewise (0.0052 N·m).
+  force_std_N: 0.16
+  torque_std_Nm: 0.0052
