@@ -419,6 +419,19 @@ def test_a_sign_flipped_wrench_is_refused_naming_the_action(episode_data, tmp_pa
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.parametrize("gain", [9.81, 1 / 4.45])
+def test_a_wrench_in_other_units_is_refused_naming_the_action_and_the_ratio(episode_data, tmp_path, capsys, gain):
+    """One wrist read in kgf (9.81 N each) or in lbf (1/4.45 as many): the two sizes of one contact differ."""
+    for action in episode_data["actions"]:
+        action["wrench"]["probe"] = [gain * v for v in action["wrench"]["probe"]]
+    path = write_episode(tmp_path / "e.json", episode_data)
+    for command in (["inspect", path], ["estimate", path, "--out", tmp_path / "r.json"]):
+        err = assert_user_error(run(capsys, *command), "actions[0]", "differ", "-fold in size", "other units")
+        ratio = float(err.split("differ ")[1].split("-fold")[0])
+        assert ratio == pytest.approx(max(gain, 1 / gain), rel=0.02), err
+    assert not (tmp_path / "r.json").exists()
+
+
 def test_import_bag_refuses_a_sign_flipped_sensor(recording, tmp_path, capsys):
     import yaml
 

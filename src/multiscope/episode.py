@@ -570,6 +570,11 @@ MIN_OPPOSED_FORCE = 0.5
 #: The two arms' contact forces in W may be at most this far (deg) from equal and opposite: the F/T
 #: noise of a real wrist turns them by tens of degrees at most; a flipped sign turns one by 180.
 MAX_OPPOSITION_DEG = 120.0
+#: ... and at most this ratio apart in size: noise changes a 3 N contact's size by tens of percent; a sensor
+#: in other units (kgf: 9.8, lbf: 4.4) or with a wrong gain by a factor.
+MAX_FORCE_RATIO = 2.0
+#: ... where they differ by more than this (N): two light touches' sizes are mostly noise.
+MIN_FORCE_DIFFERENCE = 1.0
 
 
 def opposed_forces_problem(episode: Episode, source: str, labels: list[str] | None = None) -> str | None:
@@ -580,8 +585,9 @@ def opposed_forces_problem(episode: Episode, source: str, labels: list[str] | No
     each arm's ``R_W_E`` (forward kinematics of the recorded joints). An action where both
     arms feel at least :data:`MIN_OPPOSED_FORCE` and their forces in W are more than
     :data:`MAX_OPPOSITION_DEG` from opposite (the forces point the same way) is a sign-flipped
-    or mis-framed F/T source: the estimate would be confidently wrong. The first such action is named
-    (``labels[i]``, default ``actions[i]``).
+    or mis-framed F/T source, and one where their sizes differ more than :data:`MAX_FORCE_RATIO`-fold
+    (and by :data:`MIN_FORCE_DIFFERENCE`) a source in other units or with a wrong gain: the estimate would be confidently wrong. The first
+    such action is named (``labels[i]``, default ``actions[i]``).
     """
     robot = episode.robot_config()
     forces_W = {}
@@ -600,6 +606,14 @@ def opposed_forces_problem(episode: Episode, source: str, labels: list[str] | No
                     f"in W (|F| tool {norms['tool'][i]:.3g} N, probe {norms['probe'][i]:.3g} N), but one contact pushes "
                     "the two hands opposite ways: one arm's F/T source has its sign flipped (a robot file's "
                     "arms.<arm>.wrench.sign) or its frame is wrong")
+        big, small = max(norms["tool"][i], norms["probe"][i]), min(norms["tool"][i], norms["probe"][i])
+        ratio = big / small
+        if ratio > MAX_FORCE_RATIO and big - small > MIN_FORCE_DIFFERENCE:
+            label = labels[i] if labels is not None else f"actions[{i}]"
+            return (f"{source}: {label}: the two arms' contact forces differ {ratio:.1f}-fold in size (|F| tool "
+                    f"{norms['tool'][i]:.3g} N, probe {norms['probe'][i]:.3g} N), but one contact pushes both hands "
+                    f"equally: one arm's F/T source is in other units or has a wrong gain (a robot file's "
+                    "arms.<arm>.wrench)")
     return None
 
 
