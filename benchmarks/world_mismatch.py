@@ -25,7 +25,7 @@ import yaml
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.runner import run_trials
 from multiscope.experiments.trial import TrialSpec
-from multiscope.sim.world_spec import SOURCES, load_world
+from multiscope.sim.world_spec import MISMATCHES, load_world
 
 SEEDS = list(range(1000, 1010))
 #: The order the worlds run in (the first ones first, so an interrupted run has the baselines).
@@ -39,7 +39,7 @@ def world_files(out: Path) -> dict[str, str]:
     folder.mkdir(parents=True, exist_ok=True)
     realistic = load_world("realistic")
     worlds = {"ideal": "ideal", "realistic": "realistic"}
-    for source in SOURCES:
+    for source in MISMATCHES:
         spec = realistic.only(source)
         path = folder / f"only-{source}.yaml"
         data = spec.to_dict()

@@ -342,5 +342,7 @@ def test_world_files_load_by_name_or_path_and_say_what_is_wrong(tmp_path):
     with pytest.raises(ConfigError, match=f"{bare}: expected a mapping"):
         load_world(str(bare))
     assert world.only("friction").on("friction") and not load_world("realistic").only("mesh").on("friction")
+    # What the robot states of its sensors is no mismatch: one mismatch alone keeps it.
+    assert load_world("realistic").only("mesh").on("stated_sensor")
     with pytest.raises(ConfigError, match="world source 'grip'"):
         world.only("grip")

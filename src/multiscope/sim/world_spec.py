@@ -134,6 +134,10 @@ SOURCES: dict[str, tuple[str, dict]] = {
         {"force_std_N": (_positive, "N"), "torque_std_Nm": (_positive, "N·m")}),
 }
 TOP_KEYS = ("format", "version", "name", "description", *SOURCES)
+#: The sources that say what the robot states, not how the world differs: kept on in :meth:`WorldSpec.only`.
+STATED = ("stated_sensor",)
+#: The sources that make the world differ from the model.
+MISMATCHES = tuple(s for s in SOURCES if s not in STATED)
 
 
 @dataclass(frozen=True)
@@ -164,10 +168,12 @@ class WorldSpec:
         return self.sources[source][key]
 
     def only(self, source: str) -> "WorldSpec":
-        """This world with every source but ``source`` switched off (to measure one mismatch alone)."""
+        """This world with every mismatch but ``source`` switched off (to measure one mismatch alone); what the
+        robot states (:data:`STATED`) stays as it is."""
         if source not in SOURCES:
             raise ConfigError(f"world source {source!r}: expected one of {', '.join(SOURCES)}")
-        sources = {s: {**v, "enabled": v.get("enabled", False) and s == source} for s, v in self.sources.items()}
+        sources = {s: {**v, "enabled": v.get("enabled", False) and (s == source or s in STATED)}
+                   for s, v in self.sources.items()}
         return WorldSpec(f"{self.name}-only-{source}", self.source, sources, self.description)
 
     def to_dict(self) -> dict:
