@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from multiscope.errors import ConfigError
-from multiscope.sim.world_spec import SOURCES, WorldSpec, load_world, world_from_dict
+from multiscope.sim.world_spec import OPTIONAL, SOURCES, WorldSpec, load_world, world_from_dict
 
 pytest.importorskip("pybullet")
 
@@ -84,7 +84,19 @@ def test_the_realistic_world_has_every_source_on_with_its_magnitudes():
     realistic = load_world("realistic")
     assert all(realistic.on(s) for s in SOURCES)
     for source, (_, keys) in SOURCES.items():
-        assert set(realistic.sources[source]) == {"enabled", *keys}
+        assert set(realistic.sources[source]) == {"enabled", *keys} - {k for s, k in OPTIONAL if s == source}
+
+
+def test_a_setup_seed_draws_one_base_residual_for_every_trial():
+    shared = _world(base_residual={"translation_rms_m": 0.003, "rotation_rms_deg": 0.2, "setup_seed": 7})
+    own = _world(base_residual={"translation_rms_m": 0.003, "rotation_rms_deg": 0.2})
+    a, b = draw_world(shared, 1).base_error, draw_world(shared, 2).base_error
+    assert a.tolist() == b.tolist() and np.linalg.norm(a[:3]) > 1e-4
+    assert draw_world(own, 1).base_error.tolist() != draw_world(own, 2).base_error.tolist()
+    other = _world(base_residual={"translation_rms_m": 0.003, "rotation_rms_deg": 0.2, "setup_seed": 8})
+    assert draw_world(other, 1).base_error.tolist() != a.tolist()
+    with pytest.raises(ConfigError, match="setup_seed: expected an integer >= 0"):
+        _world(base_residual={"translation_rms_m": 0.003, "rotation_rms_deg": 0.2, "setup_seed": 1.5})
 
 
 # ----------------------------------------------------------------------------- each source alone

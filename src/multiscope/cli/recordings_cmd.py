@@ -296,10 +296,21 @@ def cmd_ft_calibrate(args) -> int:
     return 0
 
 
+#: ``calibrate --from-episodes`` writes no base correction less certain than this (m, the translation's
+#: standard deviation at the pokes): give more episodes, or poke with a more accurate wrist sensor.
+MAX_EPISODE_CALIBRATION_SD = 0.001
+
+
 def cmd_calibrate(args) -> int:
     from multiscope.recordings.calibration import calibrate_recording
     from multiscope.recordings.robot_file import pose_to_dict, set_base_pose
 
+    if (args.bag is None) == (args.from_episodes is None):
+        raise ConfigError("calibrate: give a joined-hands recording or --from-episodes DIR..., one of the two")
+    if args.write and args.out:
+        raise ConfigError("--write and --out: give one (--write edits the robot file in place)")
+    if args.from_episodes is not None:
+        return _calibrate_from_episodes(args)
     if args.write and args.out:
         raise ConfigError("--write and --out: give one (--write edits the robot file in place)")
     if args.out:
@@ -325,6 +336,58 @@ def cmd_calibrate(args) -> int:
     if args.write or args.out:
         path = set_base_pose(args.robot, result.arm, result.W_T_base_after, note, out=args.out)
         print(f"wrote {path}")
+    return 0
+
+
+def _calibrate_from_episodes(args) -> int:
+    """``calibrate --from-episodes``: the probe arm's base from ordinary poking episodes on this set-up."""
+    from multiscope.episode import load_episode
+    from multiscope.errors import EpisodeError
+    from multiscope.estimator.base_calibration import calibrate_from_episodes
+    from multiscope.estimator.config import EstimatorConfig, load_config
+    from multiscope.estimator.inputs import episode_models
+    from multiscope.estimator.result import load_result
+    from multiscope.recordings.robot_file import set_base_pose
+
+    robot_file = _load_robot_file(args.robot)
+    if args.out:
+        files.check_output_file(args.out, "--out")
+        files.check_distinct(args.out, {"the robot file": args.robot}, "--out")
+    paths = [Path(p) / "episode.json" if Path(p).is_dir() else Path(p) for p in args.from_episodes]
+    if len(set(map(str, paths))) != len(paths):
+        raise ConfigError("--from-episodes: an episode is named twice; each counts once")
+    episodes, models, starts = [], [], []
+    for path in paths:
+        episode = load_episode(path)
+        for arm in ARMS:
+            if not np.allclose(episode.robot_config().arm(arm).W_T_base, robot_file.robot.arm(arm).W_T_base,
+                               rtol=0, atol=1e-9):
+                raise EpisodeError(f"{path}: its {arm} arm's base pose is not {args.robot}'s: it was recorded on "
+                                   "another calibration of the set-up, whose correction this is not")
+        episodes.append(episode)
+        models.append(episode_models(episode, str(path)))
+        estimate = path.with_name("estimate.json")
+        starts.append({arm: load_result(estimate).final.arm(arm).pose for arm in ARMS} if estimate.is_file() else None)
+
+    def said(i, poses):
+        print(f"  {paths[i]}: estimated (no estimate.json beside it)", flush=True)
+
+    config = load_config(args.config) if args.config else EstimatorConfig()
+    cal = calibrate_from_episodes(episodes, models, config, starts=starts, sources=[str(p) for p in paths],
+                                  on_estimate=said)
+    sd_t, sd_r = float(np.linalg.norm(cal.sigma[:3])), float(np.linalg.norm(cal.sigma[3:]))
+    print(f"{len(paths)} episodes, {cal.pokes} pokes: the probe arm's base moves by {cal.translation_mm:.2f} mm at "
+          f"the pokes (sd {1000 * sd_t:.2f} mm) and turns by {cal.rotation_deg:.3f} deg (sd {np.rad2deg(sd_r):.3f} deg)")
+    print(f"  whitened fit of every poke: {cal.chi2_before:.1f} before, {cal.chi2_after:.1f} after")
+    if args.write or args.out:
+        if not sd_t <= MAX_EPISODE_CALIBRATION_SD:
+            raise RecordingError(f"--from-episodes: the correction is known to {1000 * sd_t:.2f} mm (sd), more than the "
+                                 f"{1000 * MAX_EPISODE_CALIBRATION_SD:g} mm written; give more episodes, or poke with a "
+                                 f"more accurate wrist sensor. {args.robot} is left as it was")
+        W_T_base = cal.motion @ robot_file.robot.arm("probe").W_T_base
+        note = (f"calibrated by `multiscope calibrate --from-episodes` from {len(paths)} episodes ({cal.pokes} pokes): "
+                f"moved {cal.translation_mm:.2f} mm at the pokes, sd {1000 * sd_t:.2f} mm")
+        print(f"wrote {set_base_pose(args.robot, 'probe', W_T_base, note, out=args.out)}")
     return 0
 
 
@@ -386,8 +449,13 @@ def register(subparsers) -> None:
         description="Both hands rigidly joined (robot file: calibration.tool_E_T_probe_E) and guided through the "
                     "workspace: fit the rigid motion between the joined point's two forward-kinematics paths, print "
                     "the RMS before and after, and (--write) put the corrected base into the robot file.")
-    p.add_argument("bag", type=Path)
+    p.add_argument("bag", type=Path, nargs="?", help="the joined-hands recording (or --from-episodes)")
     p.add_argument("--robot", type=Path, required=True, help="the robot file (robot.yaml)")
+    p.add_argument("--from-episodes", nargs="+", metavar="DIR",
+                   help="instead of a recording: ordinary poking episodes on this set-up (folders with episode.json, "
+                        "and estimate.json where made; or episode files): the probe arm's base correction they share")
+    p.add_argument("--config", type=Path, help="with --from-episodes: the estimator configuration for the episodes "
+                                               "without an estimate.json (default: the defaults)")
     p.add_argument("--method", choices=("kabsch", "icp"), default="kabsch",
                    help="kabsch: synchronised timestamps, closed form (default); icp: registration without them "
                         "(needs small_gicp)")

@@ -44,6 +44,8 @@ from multiscope.sim.world_spec import SOURCES, WorldSpec, load_world
 
 #: The world's streams: ``SeedSequence([seed, WORLD_STREAM, k])``, apart from every other stream.
 WORLD_STREAM = 2201
+#: A set-up's own stream (``SeedSequence([setup_seed, WORLD_STREAM, SETUP_STREAM])``): what every trial on it shares.
+SETUP_STREAM = 1000
 N_JOINTS = 7
 
 
@@ -247,7 +249,10 @@ def draw_world(world, seed: int) -> WorldDraw | None:
     draw = WorldDraw(spec=spec, seed=int(seed))
     on = spec.on
     if on("base_residual"):
-        rng = source_rng(seed, "base_residual")
+        setup = spec.sources["base_residual"].get("setup_seed")
+        # One set-up poked many times: its residual from the set-up's seed, the same in every trial.
+        rng = (source_rng(seed, "base_residual") if setup is None else
+               np.random.default_rng(np.random.SeedSequence([int(setup), WORLD_STREAM, SETUP_STREAM])))
         t = spec.get("base_residual", "translation_rms_m") / np.sqrt(3) * rng.standard_normal(3)
         r = np.deg2rad(spec.get("base_residual", "rotation_rms_deg")) / np.sqrt(3) * rng.standard_normal(3)
         draw.base_error = np.r_[t, r]

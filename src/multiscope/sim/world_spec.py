@@ -15,7 +15,7 @@ Format (version 1)::
     version: 1
     name: realistic                  # optional: the name reports use (default: the file's stem)
     description: ...                 # optional
-    base_residual:   {enabled: true, translation_rms_m: 0.003, rotation_rms_deg: 0.2}
+    base_residual:   {enabled: true, translation_rms_m: 0.003, rotation_rms_deg: 0.2}   # setup_seed: N (optional)
     joint_offsets:   {enabled: true, std_rad: 0.001}
     encoder_noise:   {enabled: true, std_rad: 2.0e-5}
     ft_bias:         {enabled: true, force_std_N: 0.15, torque_std_Nm: 0.005}
@@ -80,6 +80,15 @@ def _offset_range(value) -> str | None:
     return None if ok else "[lo, hi] in metres with -0.005 <= lo <= hi <= 0.005"
 
 
+def _seed(value) -> str | None:
+    return None if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**63 else \
+        "an integer >= 0"
+
+
+#: Keys a source may leave out even when it is on.
+OPTIONAL = {("base_residual", "setup_seed")}
+
+
 def _number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -88,8 +97,10 @@ def _number(value) -> bool:
 SOURCES: dict[str, tuple[str, dict]] = {
     "base_residual": (
         "the probe arm's base off what the robot believes after calibration: a translation and a rotation "
-        "(rotation vector) drawn per trial, each axis Gaussian with the 3-D RMS given",
-        {"translation_rms_m": (_nonneg, "m"), "rotation_rms_deg": (_nonneg, "deg")}),
+        "(rotation vector) drawn per trial, each axis Gaussian with the 3-D RMS given; with setup_seed, drawn "
+        "once from it, the same in every trial (one set-up poked many times)",
+        {"translation_rms_m": (_nonneg, "m"), "rotation_rms_deg": (_nonneg, "deg"),
+         "setup_seed": (_seed, "an integer")}),
     "joint_offsets": (
         "per-joint offsets of the true arms against the URDF (true = encoder + offset), drawn per trial and arm",
         {"std_rad": (_nonneg, "rad")}),
@@ -222,13 +233,15 @@ def world_from_dict(data, where: str) -> WorldSpec:
         settings = {"enabled": given["enabled"]}
         for key, (check, unit) in keys.items():
             if key not in given:
-                if given["enabled"]:
+                if given["enabled"] and (source, key) not in OPTIONAL:
                     raise ConfigError(f"{where}: {source}.{key}: missing (the source is on; {unit})")
                 continue
             problem = check(given[key])
             if problem:
                 raise ConfigError(f"{where}: {source}.{key}: expected {problem} ({unit}), got {given[key]!r}")
-            settings[key] = [float(v) for v in given[key]] if isinstance(given[key], list) else float(given[key])
+            value = given[key]
+            settings[key] = ([float(v) for v in value] if isinstance(value, list)
+                             else int(value) if check is _seed else float(value))
         sources[source] = settings
     return WorldSpec(name=name, source=where, sources=sources, description=description)
 
