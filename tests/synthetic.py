@@ -101,3 +101,16 @@ def probe_model():
     """A thin probe: a 6 x 6 mm bar 8 cm long, its flat end (the tip) at z = 0.08."""
     model = box_model(lo=(-0.003, -0.003, -0.01), hi=(0.003, 0.003, 0.08), spacing=0.001, name="bar_probe")
     return model
+
+
+def box_objects(config, half_widths=(0.01, 0.01, float(np.deg2rad(10.0)))):
+    """The box tool and the bar probe, and the estimator's view of each (arm -> ObjectSetup) under a prior
+    box of ``half_widths`` (m, m, rad): ``(tool, probe, objects)``."""
+    from multiscope.estimator.api import object_setup
+    from multiscope.prior import PoseBox
+
+    tool, probe = box_model(), probe_model()
+    prior = PoseBox(*half_widths)
+    objects = {"tool": object_setup(tool, tool.grasp_width, config, prior),
+               "probe": object_setup(probe, probe.grasp_width, config, prior)}
+    return tool, probe, objects

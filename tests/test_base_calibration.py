@@ -5,17 +5,13 @@ poses, recorded by a robot that believes the probe arm's base where it is not (a
 the calibration must find that motion, and none where there is none.
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from multiscope.estimator.api import object_setup
 from multiscope.estimator.base_calibration import base_motion, calibrate_base, moved
 from multiscope.estimator.config import EstimatorConfig
-from multiscope.prior import PoseBox
-from synthetic import box_model, probe_model, synthetic_observations
+from synthetic import box_objects, synthetic_observations
 
 CONTACTS = [((0.01, 0.0, 0.03), (1, 0, 0)), ((0.01, 0.0, 0.07), (1, 0, 0)), ((-0.01, 0.0, 0.05), (-1, 0, 0)),
             ((-0.01, 0.0, 0.02), (-1, 0, 0)), ((0.004, 0.0, 0.09), (0, 0, 1)), ((-0.005, 0.0, 0.09), (0, 0, 1)),
@@ -27,11 +23,8 @@ TRUTHS = [({"tool": np.array([0.002, -0.001, np.deg2rad(2.0)]), "probe": np.arra
 
 @pytest.fixture(scope="module")
 def world():
-    tool, probe = box_model(), probe_model()
     config = EstimatorConfig()
-    prior = PoseBox(0.01, 0.01, float(np.deg2rad(10.0)))
-    objects = {"tool": object_setup(tool, tool.grasp_width, config, prior),
-               "probe": object_setup(probe, probe.grasp_width, config, prior)}
+    tool, probe, objects = box_objects(config)
     episodes = [synthetic_observations(tool, probe, t["tool"], t["probe"], CONTACTS, seed=i)[0]
                 for i, t in enumerate(TRUTHS)]
     return objects, episodes, config

@@ -62,16 +62,11 @@ def test_inflation_scales_each_mode_and_tempers_the_weights():
 @pytest.fixture(scope="module")
 def box_world():
     """The synthetic box tool and bar probe, six pokes on three faces, the estimator's objects."""
-    from multiscope.estimator.api import object_setup
     from multiscope.estimator.config import EstimatorConfig
-    from multiscope.prior import PoseBox
-    from synthetic import box_model, probe_model, synthetic_observations
+    from synthetic import box_objects, synthetic_observations
 
-    tool, probe = box_model(), probe_model()
     config = EstimatorConfig()
-    prior = PoseBox(0.01, 0.01, float(np.deg2rad(10.0)))
-    objects = {"tool": object_setup(tool, tool.grasp_width, config, prior),
-               "probe": object_setup(probe, probe.grasp_width, config, prior)}
+    tool, probe, objects = box_objects(config)
     truth = {"tool": np.array([0.002, -0.001, np.deg2rad(2.0)]), "probe": np.array([-0.001, 0.002, np.deg2rad(-1.0)])}
     contacts = [((0.01, 0.0, 0.03), (1, 0, 0)), ((0.01, 0.0, 0.07), (1, 0, 0)), ((-0.01, 0.0, 0.05), (-1, 0, 0)),
                 ((-0.01, 0.0, 0.02), (-1, 0, 0)), ((0.004, 0.0, 0.09), (0, 0, 1)), ((-0.005, 0.0, 0.09), (0, 0, 1))]
