@@ -16,6 +16,7 @@ import dataclasses
 import shlex
 from pathlib import Path
 
+from multiscope import files
 from multiscope.errors import ConfigError
 
 
@@ -122,6 +123,21 @@ def _rows(text: str) -> list[str]:
     return [r for r in (p.strip() for p in text.split(",")) if r]
 
 
+def cmd_compare(args) -> int:
+    from multiscope.experiments.compare import side_by_side
+
+    text = side_by_side(args.ours, args.paper_method)
+    if args.out:
+        files.check_output_file(args.out, "--out")
+        files.check_distinct(args.out, {"the first summary": args.ours, "the second": args.paper_method}, "--out")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        files.write_text(args.out, text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def register(subparsers) -> None:
     from multiscope.cli.args import add_world_option, particle_count, positive_int
     from multiscope.experiments.executors import EXECUTORS
@@ -155,3 +171,13 @@ def register(subparsers) -> None:
     add_world_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
+
+    p = subparsers.add_parser(
+        "compare", help="two reproductions side by side: the paper / the paper's method here / ours in every cell",
+        description="Read two `multiscope reproduce` folders of one experiment, protocol, world and seeds (ours, and "
+                    "the same under --method paper) and print (or write) one table whose every cell reads the "
+                    "paper's number / the paper's method as reimplemented here / ours.")
+    p.add_argument("ours", type=Path, help="the reproduction with our method (a folder or its summary.json)")
+    p.add_argument("paper_method", type=Path, help="the same experiment under --method paper")
+    p.add_argument("--out", type=Path, help="write the Markdown report here (e.g. DIR/REPORT.md)")
+    p.set_defaults(func=cmd_compare)

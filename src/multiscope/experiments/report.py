@@ -263,7 +263,7 @@ def write_outputs(result) -> list[Path]:
     summary = {"format": REPRODUCE_FORMAT, "version": REPRODUCE_VERSION, "experiment": exp.name,
                "protocol": result.protocol.name, "seeds": result.seeds, "rows": [r.name for r in result.rows],
                "command": result.command, "commit": git_commit(), "config": result.config.to_dict(),
-               "config_source": result.config_source, **result.summary}
+               "config_source": result.config_source, "world": getattr(result, "world", "ideal"), **result.summary}
     written.append(files.write_json(out / "summary.json", summary))
     everything = result.records["seeds"] if exp.kind == "fig11" else \
         [{"row": name, **r} for name, records in result.records.items() for r in records]
