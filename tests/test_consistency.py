@@ -136,3 +136,15 @@ def test_the_estimators_belief_is_widened_when_its_pokes_fail_the_test_and_kept_
         np.testing.assert_array_equal(tested.poses[arm], untested.poses[arm])  # the estimate does not move
         ratio = np.trace(tested.covariance[arm]) / np.trace(untested.covariance[arm])
         assert ratio > 2.0, (arm, ratio)
+
+
+def test_a_trial_says_at_which_poke_the_fit_test_failed_and_how_much_it_widened(capsys):
+    from multiscope.cli.estimate_cmd import _print_step
+
+    arm = {"trans_err_cm": 0.4, "rot_err_deg": 1.0}
+    step = {"action": 2, "name": "jaw_end", "runtime_s": 1.0, "tool": arm, "probe": arm,
+            "fit": fit_test(60.0, 10.0, 0.01).to_dict()}
+    _print_step(step, 5)
+    assert "fit test failed, chi2 60 on 10.0: belief widened x2.4" in capsys.readouterr().out
+    _print_step({**step, "fit": fit_test(9.0, 10.0, 0.01).to_dict()}, 5)
+    assert "fit test" not in capsys.readouterr().out

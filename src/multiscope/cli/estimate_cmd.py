@@ -106,6 +106,10 @@ def _print_step(step: dict, n_total: int) -> None:
         notes.append("memory dropout")
     if not step.get("used", True) and step.get("contact", "tool") == "tool":
         notes.append(f"not used: {step.get('skipped', '')}")
+    fit = step.get("fit")
+    if fit and not fit["consistent"]:
+        notes.append(f"fit test failed, chi2 {fit['chi2']:.3g} on {fit['dof']:.1f}: belief widened "
+                     f"x{fit['inflation'] ** 0.5:.1f}")
     flag = f"  ({'; '.join(notes)})" if notes else ""
     if t["trans_err_cm"] is None:
         errors = f"{'-':>7} {'-':>8} {'-':>9} {'-':>8}"
