@@ -356,6 +356,7 @@ OUT_OF_RANGE = {
     "joint_search_contact_shortlist": 0, "joint_search_cone_shortlist": 0, "joint_search_slide_sigma": 0.0,
     "joint_search_penetration_tolerance": 0.02, "joint_search_penetration_points": 0, "refine_restart_evaluations": 0,
     "mode_separation": [0.003, 0.0, 0.05], "covariance_floor": [0.0005, 0.0005, -0.01],
+    "consistency_alpha": 0.6, "filter_belief": "always",
 }
 
 
@@ -460,11 +461,14 @@ def test_result_says_when_the_data_fit_no_pose(episode_dir, episode_data, tmp_pa
     assert fit["fits"] is True and fit["actions"] == 2 and fit["score_per_action"] < fit["limit_per_action"] == 20.0
     assert json.loads(good.read_text())["warnings"] == []
 
-    # Wrenches no poke of these objects can make: random, and large.
+    # Wrenches no poke of these objects can make: random, and large (each force 3 N: the two arms feel one
+    # contact's size, or the episode is refused before any estimate).
     rng = np.random.default_rng(0)
     for action in episode_data["actions"]:
         for arm in ARMS:
-            action["wrench"][arm] = (rng.normal(size=6) * 2.0).tolist()
+            wrench = rng.normal(size=6) * 2.0
+            wrench[:3] *= 3.0 / np.linalg.norm(wrench[:3])
+            action["wrench"][arm] = wrench.tolist()
     path = write_episode(tmp_path / "random.json", episode_data)
     bad = tmp_path / "bad.json"
     code, out, err = run(capsys, "estimate", path, "--out", bad)

@@ -54,7 +54,7 @@ def fit_report(estimates: list[ActionEstimate]) -> dict:
     report = {"score": score if np.isfinite(score) else None, "actions": n,
               "score_per_action": per_action if np.isfinite(per_action) else None,
               "limit_per_action": MAX_SCORE_PER_ACTION, "fits": fits}
-    last_test = estimates[-1].fit if estimates else None
+    last_test = getattr(estimates[-1], "fit", None) if estimates else None
     if last_test is not None:
         # The refined fit's chi-square test against the stated noise (estimator/consistency.py).
         report["chi2_test"] = last_test.to_dict()
