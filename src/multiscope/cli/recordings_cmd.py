@@ -311,8 +311,6 @@ def cmd_calibrate(args) -> int:
         raise ConfigError("--write and --out: give one (--write edits the robot file in place)")
     if args.from_episodes is not None:
         return _calibrate_from_episodes(args)
-    if args.write and args.out:
-        raise ConfigError("--write and --out: give one (--write edits the robot file in place)")
     if args.out:
         files.check_output_file(args.out, "--out")
         files.check_distinct(args.out, {"the robot file": args.robot, "the bag it reads": args.bag}, "--out")
