@@ -128,3 +128,33 @@ def test_distance_alone_is_the_query_distance_to_the_bit(n):
     points = lo + (hi - lo) * rng.random((n, 3))
     points[: n // 2] = sdf.box_min + (sdf.box_max - sdf.box_min) * rng.random((n // 2, 3))
     assert np.array_equal(sdf.distance(points), sdf(points)[0])
+
+
+@pytest.mark.parametrize("n", [3, 400])  # one thread, and split over threads
+def test_placed_summary_matches_the_placed_points_distances(n):
+    """The grasp check's compiled query (least distance and inside count of a point set at many placements)
+    against the same points placed in numpy and queried one by one, on the wrench; and the fallback path
+    (an SDF that is not a grid) gives the same."""
+    from multiscope.models.sdf import placed_distance_summary
+    from multiscope.transforms import rot_y
+
+    model = load_model("wrench")
+    rng = np.random.default_rng(3)
+    points = model.surface_points[rng.choice(len(model.surface_points), 300, replace=False)]
+    points = points + rng.normal(scale=3e-3, size=points.shape)
+    R = rot_y(rng.uniform(-0.4, 0.4, n))
+    t = rng.uniform(-0.01, 0.01, (n, 3))
+    placed = np.matmul(points, np.swapaxes(R, 1, 2)) + t[:, None]
+    distance = model.sdf.distance(placed.reshape(-1, 3)).reshape(n, -1)
+    least, inside = placed_distance_summary(model.sdf, R, t, points)
+    np.testing.assert_allclose(least, distance.min(axis=1), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(inside, np.count_nonzero(distance < 0, axis=1))
+    assert 0 < inside.sum() < n * len(points)  # some points inside, some out: the count is not trivial
+
+    class NotAGrid:  # only the protocol's call: the numpy fallback
+        def __call__(self, p):
+            return model.sdf(p)
+
+    least_np, inside_np = placed_distance_summary(NotAGrid(), R, t, points)
+    np.testing.assert_allclose(least_np, least, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(inside_np, inside)

@@ -52,6 +52,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from multiscope.arms import ARMS
+from multiscope.estimator import profile_kernel
 from multiscope.estimator.line_model import LineModel
 from multiscope.models.sdf import signed_distance
 from multiscope.transforms import rot_y
@@ -75,8 +76,8 @@ class PokeProfile:
         config: the :class:`~multiscope.estimator.config.EstimatorConfig`.
     """
 
-    def __init__(self, objects: dict, observations: list, config):
-        self.objects, self.config = objects, config
+    def __init__(self, objects: dict, observations: list, config, compiled: bool = True):
+        self.objects, self.config, self.compiled = objects, config, compiled
         self.lines = LineModel(objects, observations, config)  # lines, their spreads, forces, frames
         self.n = len(observations)
         geo = objects["probe"].geometry
@@ -96,7 +97,6 @@ class PokeProfile:
         poke's chosen contact, ``(n, K, 3)`` in W."""
         c, lines = self.config, self.lines
         K = len(poses["tool"])
-        sigma_s = c.refine_surface_sigma
         R_p = rot_y(poses["probe"][:, 2])
         t_p = _translation(poses["probe"])
         R_t_T = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2)
@@ -105,55 +105,18 @@ class PokeProfile:
         total = np.zeros(K)
         chosen = np.empty((self.n, K, 3))
         for i in range(self.n):
-            W_R_Ep, W_t_Ep = lines.E_R_W["probe"][i].T, lines.E_t_W["probe"][i]
-            B, offset = self.line_matrix[i], self.line_offset[i]
-            line_rows = self.line_rows(R_p, t_p, i)
-            line_cost = np.einsum("krp,krp->kp", line_rows, line_rows)
-            L = min(c.joint_search_line_shortlist, line_cost.shape[1])
-            near = np.argpartition(line_cost, L - 1, axis=1)[:, :L]
-            line_cost = line_cost[rows, near]
-            points_W = _rotate(R_p, self.samples[near]) + t_p[:, None]
-            points_W = points_W @ W_R_Ep.T + W_t_Ep
-            normals_W = _rotate(R_p, self.normals[near]) @ W_R_Ep.T
-            # 2. The tool's surface there; the best few slid by one linear step.
-            E_R_Wt, W_t_Et = lines.E_R_W["tool"][i], lines.E_t_W["tool"][i]
-            tool_O = _rotate(R_t_T, (points_W - W_t_Et) @ E_R_Wt.T - t_t[:, None])
-            distance = signed_distance(self.objects["tool"].geometry.sdf, tool_O.reshape(-1, 3)).reshape(K, L)
-            m = min(c.joint_search_contact_shortlist, L)
-            best = np.argpartition(line_cost + (distance / sigma_s) ** 2, m - 1, axis=1)[:, :m]
-            q, n_W = points_W[rows, best], normals_W[rows, best]
-            d_t, grad_O = self.objects["tool"].geometry.sdf(tool_O[rows, best].reshape(-1, 3))
-            grad_W = _rotate(np.swapaxes(R_t_T, 1, 2), grad_O.reshape(K, m, 3)) @ E_R_Wt  # R_t grad, then to W
-            J = np.concatenate([np.broadcast_to(B, (K, m, 4, 3)), grad_W[:, :, None] / sigma_s,
-                                n_W[:, :, None] / sigma_s], axis=2)  # (K, m, 6, 3)
-            r0 = np.concatenate([q @ B.T - offset,
-                                 d_t.reshape(K, m, 1) / sigma_s, np.zeros((K, m, 1))], axis=2)
-            H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / c.joint_search_slide_sigma**2
-            step = -np.linalg.solve(H, np.einsum("kmri,kmr->kmi", J, r0)[..., None])[..., 0]
-            slid = (q + step).reshape(K * m, 3)
-            line_res = slid @ B.T - offset
-            poke_cost = 0.5 * np.sum(line_res**2, axis=1).reshape(K, m)
-            # 3. At each slid contact, exactly: both surfaces; then both friction cones at the
-            # joint_search_cone_shortlist best. The best is the poke's contact. (Exact, not the linear step's
-            # prediction: at an edge the step's tangent plane runs off the object.)
-            frames = {"tool": (R_t_T, t_t), "probe": (np.swapaxes(R_p, 1, 2), t_p)}
-            slid_O = {}
-            for arm, (R_T, t) in frames.items():
-                local = ((slid - lines.E_t_W[arm][i]) @ lines.E_R_W[arm][i].T).reshape(K, m, 3) - t[:, None]
-                slid_O[arm] = _rotate(R_T, local)
-                distance = signed_distance(self.objects[arm].geometry.sdf, slid_O[arm].reshape(-1, 3)).reshape(K, m)
-                poke_cost = poke_cost + 0.5 * (distance / sigma_s) ** 2
-            n_cone = min(c.joint_search_cone_shortlist, m)
-            top = np.argpartition(poke_cost, n_cone - 1, axis=1)[:, :n_cone]  # (K, n_cone)
-            poke_cost = poke_cost[rows, top]
-            for arm, (R_T, _) in frames.items():
-                contact_O = slid_O[arm][rows, top].reshape(-1, 3)
+            contact_W, contact_O, poke_cost = self._contacts(i, R_p, t_p, R_t_T, t_t)
+            n_cone = poke_cost.shape[1]
+            # 3. (continued) Both friction cones at the joint_search_cone_shortlist best slid contacts; the best is
+            # the poke's contact.
+            frames = {"tool": R_t_T, "probe": np.swapaxes(R_p, 1, 2)}
+            for arm, R_T in frames.items():
                 force_O = np.repeat(R_T @ lines.force_E[arm][i], n_cone, axis=0)
-                beyond = self.objects[arm].geometry.cone_excess(contact_O, force_O, np.arctan(c.mu),
-                                                                smooth=c.refine_cone == "smooth")
+                beyond = self.objects[arm].geometry.cone_excess(contact_O[arm].reshape(-1, 3), force_O,
+                                                                np.arctan(c.mu), smooth=c.refine_cone == "smooth")
                 poke_cost = poke_cost + 0.5 * (beyond.reshape(K, n_cone) / lines.angle_sigma[arm][i]) ** 2
             pick = np.argmin(poke_cost, axis=1)
-            contact = slid.reshape(K, m, 3)[rows[:, 0], top[rows[:, 0], pick]]
+            contact = contact_W[rows[:, 0], pick]
             poke_cost = poke_cost[rows[:, 0], pick]
             # 4. The refinement's soft-L1 loss, here on each poke's cost: f^2 (sqrt(1 + 2 cost / f^2) - 1), so a
             # poke that no pose explains pulls with a bounded force.
@@ -162,6 +125,81 @@ class PokeProfile:
             chosen[i] = contact
         total += c.joint_search_penetration_weight * self.penetration(poses)
         return (total, chosen) if contacts else total
+
+    def _contacts(self, i: int, R_p, t_p, R_t_T, t_t):
+        """Steps 1-3 (without the cones) at poke ``i``: each candidate's ``joint_search_cone_shortlist`` best
+        slid contacts, ``(K, n, 3)`` in W, the same in each object's O (arm -> ``(K, n, 3)``), and their cost
+        of both lines and both surfaces ``(K, n)``. Compiled (:mod:`multiscope.estimator.profile_kernel`)
+        where it can be, else :meth:`_contacts_numpy`, the reference."""
+        if not (self.compiled and profile_kernel.available(self.objects)):
+            return self._contacts_numpy(i, R_p, t_p, R_t_T, t_t)
+        c, lines = self.config, self.lines
+        E_R_Wp, E_t_Wp = lines.E_R_W["probe"][i], lines.E_t_W["probe"][i]
+        E_R_Wt, E_t_Wt = lines.E_R_W["tool"][i], lines.E_t_W["tool"][i]
+        R_p_T = np.swapaxes(R_p, 1, 2)
+        # A probe sample p lies in W at A p + a; a W point x in the tool's O at C x + c, the probe's at D x + d.
+        A = E_R_Wp.T @ R_p
+        a = t_p @ E_R_Wp + E_t_Wp
+        C = R_t_T @ E_R_Wt
+        c_ = -np.einsum("kij,kj->ki", R_t_T, E_R_Wt @ E_t_Wt + t_t)
+        D = R_p_T @ E_R_Wp
+        d = -np.einsum("kij,kj->ki", R_p_T, E_R_Wp @ E_t_Wp + t_p)
+        contact, tool_O, probe_O, cost = profile_kernel.poke_contacts(
+            self.samples, self.normals, A, a, C, c_, D, d, self.line_matrix[i], self.line_offset[i],
+            sigma_s=c.refine_surface_sigma, slide_sigma=c.joint_search_slide_sigma,
+            n_line=c.joint_search_line_shortlist, n_contact=c.joint_search_contact_shortlist,
+            n_cone=c.joint_search_cone_shortlist, tool_sdf=self.objects["tool"].geometry.sdf,
+            probe_sdf=self.objects["probe"].geometry.sdf)
+        return contact, {"tool": tool_O, "probe": probe_O}, cost
+
+    def _contacts_numpy(self, i: int, R_p, t_p, R_t_T, t_t):
+        """:meth:`_contacts` in numpy, over all candidates at once (the compiled kernel's reference)."""
+        c, lines = self.config, self.lines
+        K = len(R_p)
+        sigma_s = c.refine_surface_sigma
+        rows = np.arange(K)[:, None]
+        W_R_Ep, W_t_Ep = lines.E_R_W["probe"][i].T, lines.E_t_W["probe"][i]
+        B, offset = self.line_matrix[i], self.line_offset[i]
+        line_rows = self.line_rows(R_p, t_p, i)
+        line_cost = np.einsum("krp,krp->kp", line_rows, line_rows)
+        L = min(c.joint_search_line_shortlist, line_cost.shape[1])
+        near = np.argpartition(line_cost, L - 1, axis=1)[:, :L]
+        line_cost = line_cost[rows, near]
+        points_W = _rotate(R_p, self.samples[near]) + t_p[:, None]
+        points_W = points_W @ W_R_Ep.T + W_t_Ep
+        normals_W = _rotate(R_p, self.normals[near]) @ W_R_Ep.T
+        # 2. The tool's surface there; the best few slid by one linear step.
+        E_R_Wt, W_t_Et = lines.E_R_W["tool"][i], lines.E_t_W["tool"][i]
+        tool_O = _rotate(R_t_T, (points_W - W_t_Et) @ E_R_Wt.T - t_t[:, None])
+        distance = signed_distance(self.objects["tool"].geometry.sdf, tool_O.reshape(-1, 3)).reshape(K, L)
+        m = min(c.joint_search_contact_shortlist, L)
+        best = np.argpartition(line_cost + (distance / sigma_s) ** 2, m - 1, axis=1)[:, :m]
+        q, n_W = points_W[rows, best], normals_W[rows, best]
+        d_t, grad_O = self.objects["tool"].geometry.sdf(tool_O[rows, best].reshape(-1, 3))
+        grad_W = _rotate(np.swapaxes(R_t_T, 1, 2), grad_O.reshape(K, m, 3)) @ E_R_Wt  # R_t grad, then to W
+        J = np.concatenate([np.broadcast_to(B, (K, m, 4, 3)), grad_W[:, :, None] / sigma_s,
+                            n_W[:, :, None] / sigma_s], axis=2)  # (K, m, 6, 3)
+        r0 = np.concatenate([q @ B.T - offset,
+                             d_t.reshape(K, m, 1) / sigma_s, np.zeros((K, m, 1))], axis=2)
+        H = np.einsum("kmri,kmrj->kmij", J, J) + np.eye(3) / c.joint_search_slide_sigma**2
+        step = -np.linalg.solve(H, np.einsum("kmri,kmr->kmi", J, r0)[..., None])[..., 0]
+        slid = (q + step).reshape(K * m, 3)
+        line_res = slid @ B.T - offset
+        poke_cost = 0.5 * np.sum(line_res**2, axis=1).reshape(K, m)
+        # 3. At each slid contact, exactly: both surfaces (exact, not the linear step's prediction: at an
+        # edge the step's tangent plane runs off the object); the joint_search_cone_shortlist best are kept.
+        frames = {"tool": (R_t_T, t_t), "probe": (np.swapaxes(R_p, 1, 2), t_p)}
+        slid_O = {}
+        for arm, (R_T, t) in frames.items():
+            local = ((slid - lines.E_t_W[arm][i]) @ lines.E_R_W[arm][i].T).reshape(K, m, 3) - t[:, None]
+            slid_O[arm] = _rotate(R_T, local)
+            distance = signed_distance(self.objects[arm].geometry.sdf, slid_O[arm].reshape(-1, 3)).reshape(K, m)
+            poke_cost = poke_cost + 0.5 * (distance / sigma_s) ** 2
+        n_cone = min(c.joint_search_cone_shortlist, m)
+        top = np.argpartition(poke_cost, n_cone - 1, axis=1)[:, :n_cone]  # (K, n_cone)
+        poke_cost = poke_cost[rows, top]
+        kept = slid.reshape(K, m, 3)[rows, top]
+        return kept, {arm: slid_O[arm][rows, top] for arm in frames}, poke_cost
 
     def line_rows(self, R_p: np.ndarray, t_p: np.ndarray, i: int) -> np.ndarray:
         """``(K, 4, P)`` both lines' whitened rows (as the refinement's) of every probe sample at poke ``i``, for
@@ -185,11 +223,16 @@ class PokeProfile:
         R_t_T, t_t = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2), _translation(poses["tool"])
         out = np.zeros(K)
         tolerance = self.config.joint_search_penetration_tolerance
+        compiled = self.compiled and profile_kernel.available(self.objects)
         for i in range(self.n):
             # tool O <- probe O: R_t^T (C (R_p p + t_p) + s - t_t), C = E_R_Wt W_R_Ep, s = E_R_Wt (W_t_Ep - W_t_Et)
             C = lines.E_R_W["tool"][i] @ lines.E_R_W["probe"][i].T
             s = lines.E_R_W["tool"][i] @ (lines.E_t_W["probe"][i] - lines.E_t_W["tool"][i])
             shift = np.einsum("kij,kj->ki", R_t_T, t_p @ C.T + s - t_t)
+            if compiled:
+                profile_kernel.add_penetration(out, self.probe_points, R_t_T @ C @ R_p, shift, tolerance=tolerance,
+                                               tool_sdf=self.objects["tool"].geometry.sdf)
+                continue
             points = np.swapaxes(R_t_T @ C @ R_p @ self.probe_points.T, 1, 2) + shift[:, None]
             depth = -signed_distance(self.objects["tool"].geometry.sdf, points.reshape(-1, 3)).reshape(K, -1)
             out += np.sum(np.maximum(depth - tolerance, 0.0), axis=1) / tolerance
@@ -219,18 +262,22 @@ def joint_search(objects: dict, observations: list, config, rng: np.random.Gener
                                        sample_prior(arm, K - len(starts), rng)]) for arm in ARMS}
     n_elite = max(1, int(round(c.joint_search_elite_fraction * K)))
     first, last = c.joint_search_spread_first, c.joint_search_spread_last
+    # The elite carry their costs over: the cost of a pair does not depend on the others evaluated with it,
+    # so only the redrawn are evaluated (the same numbers as evaluating all, a tenth fewer evaluations).
+    cost = profile.cost(population)
     for it in range(c.joint_search_iterations):
-        order = np.argsort(profile.cost(population), kind="stable")
+        order = np.argsort(cost, kind="stable")
         elite = {arm: population[arm][order[:n_elite]] for arm in ARMS}
         spread = first * (last / first) ** (it / max(1, c.joint_search_iterations - 1))
         parents = rng.integers(0, n_elite, K - n_elite)
-        population = {}
+        population, redrawn = {}, {}
         for arm in ARMS:
             p = elite[arm][parents]
             moved = np.clip(p + rng.normal(size=p.shape) * half[arm] * spread, -half[arm], half[arm])
-            moved = np.where(valid(arm, moved)[:, None], moved, p)
-            population[arm] = np.concatenate([elite[arm], moved])
-    order = np.argsort(profile.cost(population), kind="stable")
+            redrawn[arm] = np.where(valid(arm, moved)[:, None], moved, p)
+            population[arm] = np.concatenate([elite[arm], redrawn[arm]])
+        cost = np.concatenate([cost[order[:n_elite]], profile.cost(redrawn)])
+    order = np.argsort(cost, kind="stable")
     return distinct_modes(({arm: population[arm][j].copy() for arm in ARMS} for j in order), c.joint_search_modes,
                           c.mode_separation)
 

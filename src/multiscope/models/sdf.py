@@ -72,7 +72,7 @@ try:  # numba is a dependency; the fallback keeps the package importable without
     import numba
 
     @numba.njit(nogil=True, cache=True, inline="always")
-    def _cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz):  # pragma: no cover - compiled
+    def grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz):  # pragma: no cover - compiled
         """The point clamped to the grid box (q), its cell's corner node (i, j, m) and its place in it (f)."""
         qx = min(max(px, origin[0]), hx)
         qy = min(max(py, origin[1]), hy)
@@ -94,7 +94,7 @@ try:  # numba is a dependency; the fallback keeps the package importable without
         hz = origin[2] + resolution * (nz - 1)
         for k in range(points.shape[0]):
             px, py, pz = points[k, 0], points[k, 1], points[k, 2]
-            qx, qy, qz, i, j, m, fx, fy, fz = _cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+            qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
             w000 = (1 - fx) * (1 - fy) * (1 - fz)
             w001 = (1 - fx) * (1 - fy) * fz
             w010 = (1 - fx) * fy * (1 - fz)
@@ -150,7 +150,7 @@ try:  # numba is a dependency; the fallback keeps the package importable without
         hz = origin[2] + resolution * (nz - 1)
         for k in range(points.shape[0]):
             px, py, pz = points[k, 0], points[k, 1], points[k, 2]
-            qx, qy, qz, i, j, m, fx, fy, fz = _cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+            qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
             v0 = 0.0
             v0 += (1 - fx) * (1 - fy) * (1 - fz) * table[i, j, m, 0]
             v0 += (1 - fx) * (1 - fy) * fz * table[i, j, m + 1, 0]
@@ -166,6 +166,46 @@ try:  # numba is a dependency; the fallback keeps the package importable without
                 b = max(v0, 0.0)
                 v0 = np.sqrt(off2 + b * b)
             distance[k] = v0
+
+    @numba.njit(nogil=True, cache=True)
+    def _placed_kernel(table, origin, resolution, R, t, points, lo, hi, least, inside):  # pragma: no cover - compiled
+        # For poses lo:hi, the points placed at R[k] p + t[k]: their least distance and how many lie inside
+        # (distance < 0). _distance_kernel's arithmetic, point for point.
+        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
+        inv_h = 1.0 / resolution
+        hx = origin[0] + resolution * (nx - 1)
+        hy = origin[1] + resolution * (ny - 1)
+        hz = origin[2] + resolution * (nz - 1)
+        for k in range(lo, hi):
+            Rk, tk = R[k], t[k]
+            low = np.inf
+            count = 0
+            for j in range(points.shape[0]):
+                a, b, c = points[j, 0], points[j, 1], points[j, 2]
+                px = Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0]
+                py = Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1]
+                pz = Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2]
+                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+                v0 = 0.0
+                v0 += (1 - fx) * (1 - fy) * (1 - fz) * table[i, jj, m, 0]
+                v0 += (1 - fx) * (1 - fy) * fz * table[i, jj, m + 1, 0]
+                v0 += (1 - fx) * fy * (1 - fz) * table[i, jj + 1, m, 0]
+                v0 += (1 - fx) * fy * fz * table[i, jj + 1, m + 1, 0]
+                v0 += fx * (1 - fy) * (1 - fz) * table[i + 1, jj, m, 0]
+                v0 += fx * (1 - fy) * fz * table[i + 1, jj, m + 1, 0]
+                v0 += fx * fy * (1 - fz) * table[i + 1, jj + 1, m, 0]
+                v0 += fx * fy * fz * table[i + 1, jj + 1, m + 1, 0]
+                ox, oy, oz = px - qx, py - qy, pz - qz
+                off2 = ox * ox + oy * oy + oz * oz
+                if off2 > 0.0:
+                    bb = max(v0, 0.0)
+                    v0 = np.sqrt(off2 + bb * bb)
+                if v0 < low:
+                    low = v0
+                if v0 < 0.0:
+                    count += 1
+            least[k] = low
+            inside[k] = count
 
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
@@ -195,13 +235,13 @@ def query_grid(
         n = len(points)
         distance = np.empty(n)
         gradient = np.empty((n, 3))
-        workers = _WORKERS if n >= _CHUNK_MIN else 1
+        workers = WORKERS if n >= _CHUNK_MIN else 1
         if workers == 1:
             _query_kernel(table, origin, float(resolution), points, distance, gradient)
         else:
             bounds = np.linspace(0, n, workers + 1).astype(int)
             jobs = [
-                _executor().submit(_query_kernel, table, origin, float(resolution), points[a:b], distance[a:b], gradient[a:b])
+                thread_pool().submit(_query_kernel, table, origin, float(resolution), points[a:b], distance[a:b], gradient[a:b])
                 for a, b in zip(bounds[:-1], bounds[1:])
             ]
             for job in jobs:
@@ -221,12 +261,12 @@ def query_grid_distance(table: np.ndarray, origin: np.ndarray, resolution: float
         return _query_reference(table, origin, float(resolution), points)[0]
     n = len(points)
     distance = np.empty(n)
-    workers = _WORKERS if n >= _CHUNK_MIN else 1
+    workers = WORKERS if n >= _CHUNK_MIN else 1
     if workers == 1:
         _distance_kernel(table, origin, float(resolution), points, distance)
     else:
         bounds = np.linspace(0, n, workers + 1).astype(int)
-        jobs = [_executor().submit(_distance_kernel, table, origin, float(resolution), points[a:b], distance[a:b])
+        jobs = [thread_pool().submit(_distance_kernel, table, origin, float(resolution), points[a:b], distance[a:b])
                 for a, b in zip(bounds[:-1], bounds[1:])]
         for job in jobs:
             job.result()
@@ -244,17 +284,48 @@ def signed_distance(sdf, points_O: np.ndarray) -> np.ndarray:
 # Large queries are split over threads, each running the serial GIL-free kernel.
 # (Not numba's parallel=True: its default workqueue threading layer aborts when
 # two Python threads call a parallel kernel at once, and the estimator may.)
-_WORKERS = max(1, min(4, os.cpu_count() or 1))
+WORKERS = max(1, min(4, os.cpu_count() or 1))
 _CHUNK_MIN = 100_000
+_PLACED_CHUNK_MIN = 20_000  # points, summed over placements
 _pool: tuple[int, ThreadPoolExecutor] | None = None
 
 
-def _executor() -> ThreadPoolExecutor:
+def thread_pool() -> ThreadPoolExecutor:
     """A thread pool for this process (a forked child makes its own: threads do not survive fork)."""
     global _pool
     if _pool is None or _pool[0] != os.getpid():
-        _pool = (os.getpid(), ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="multiscope-sdf"))
+        _pool = (os.getpid(), ThreadPoolExecutor(max_workers=WORKERS, thread_name_prefix="multiscope-sdf"))
     return _pool[1]
+
+
+
+def placed_distance_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each of ``n`` placements, the points ``(P, 3)`` at ``R[k] p + t[k]`` (``R (n, 3, 3)``, ``t (n, 3)``,
+    into ``sdf``'s frame): their least signed distance ``(n,)`` (m) and how many lie inside ``(n,)``.
+
+    What a grasp check asks of many poses at once: compiled for a :class:`GridSDF` (no ``(n, P, 3)``
+    array is made), else from :func:`signed_distance` on the placed points.
+    """
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = len(R)
+    if not (HAVE_NUMBA and isinstance(sdf, GridSDF)):
+        placed = np.matmul(points, np.swapaxes(R, 1, 2)) + t[:, None]
+        distance = signed_distance(sdf, placed.reshape(-1, 3)).reshape(n, -1)
+        return distance.min(axis=1), np.count_nonzero(distance < 0, axis=1)
+    least, inside = np.empty(n), np.empty(n, dtype=np.int64)
+    workers = WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1
+    bounds = np.linspace(0, n, workers + 1).astype(int)
+    args = (sdf.table, sdf.origin, sdf.resolution, R, t, points)
+    if workers == 1:
+        _placed_kernel(*args, 0, n, least, inside)
+    else:
+        jobs = [thread_pool().submit(_placed_kernel, *args, int(a), int(b), least, inside)
+                for a, b in zip(bounds[:-1], bounds[1:])]
+        for job in jobs:
+            job.result()
+    return least, inside
 
 
 def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,7 +33,8 @@ from functools import cached_property
 
 import numpy as np
 
-from multiscope.transforms import invert, pose2d_to_matrix, transform_points
+from multiscope.models.sdf import placed_distance_summary
+from multiscope.transforms import pose2d_to_matrix
 
 PAD_WIDTH = 0.018  # m, along x
 PAD_HEIGHT = 0.020  # m, along z, centred on E
@@ -161,20 +162,19 @@ class GraspRule:
     def pad_points_E(self) -> np.ndarray:
         return pad_points_E(self.pad_grid)
 
-    def _inside(self, E_T_O: np.ndarray, points_E: np.ndarray) -> np.ndarray:
-        n = E_T_O.shape[0]
-        points_O = transform_points(invert(E_T_O), np.broadcast_to(points_E, (n,) + points_E.shape))
-        # A grid SDF's distance alone is its distance to the bit, without the gradient's work.
-        distance_only = getattr(self.sdf, "distance", None)
-        points_O = points_O.reshape(-1, 3)
-        distance = distance_only(points_O) if distance_only is not None else self.sdf(points_O)[0]
-        return distance.reshape(n, -1)
+    def _placed(self, poses: np.ndarray, points_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hand points ``points_E`` in each object's frame at ``poses`` ``(n, 3)``: their least signed distance
+        ``(n,)`` and how many lie inside the object ``(n,)``."""
+        E_T_O = pose2d_to_matrix(poses)
+        R, t = E_T_O[:, :3, :3], E_T_O[:, :3, 3]
+        R_T = np.swapaxes(R, 1, 2)  # p_O = R^T (p_E - t)
+        return placed_distance_summary(self.sdf, R_T, -np.einsum("kij,kj->ki", R_T, t), points_E)
 
     def verdict(self, poses: np.ndarray) -> GraspVerdict:
         """Apply the rule to ``poses`` ``(n, 3)`` (or ``(3,)``) ``[x, z, theta]`` (m, rad)."""
-        E_T_O = pose2d_to_matrix(np.atleast_2d(np.asarray(poses, dtype=float)))
-        depth = np.maximum(-self._inside(E_T_O, self.finger_points_E).min(axis=1), 0.0)
-        coverage = (self._inside(E_T_O, self.pad_points_E) < 0).mean(axis=1)
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        depth = np.maximum(-self._placed(poses, self.finger_points_E)[0], 0.0)
+        coverage = self._placed(poses, self.pad_points_E)[1] / len(self.pad_points_E)
         valid = (depth <= self.tolerance) & (coverage >= self.min_pad_coverage)
         return GraspVerdict(valid, coverage, depth)
 

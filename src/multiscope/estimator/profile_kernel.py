@@ -1,0 +1,303 @@
+"""The joint search's profile cost, steps 1-3 for one poke, compiled (numba).
+
+:meth:`multiscope.estimator.joint_search.PokeProfile.cost` evaluates, for hundreds of
+candidate pose pairs at every iteration, each poke's best contact: the probe samples
+nearest both measured lines, the tool's surface there, one linear slide of the best few,
+and the exact lines and surfaces at the slid points. In numpy that is a dozen
+``(K, samples)`` temporaries a poke (most of them only to pick a shortlist), and it took
+half of a default trial's time. This kernel does the same arithmetic a candidate at a
+time, keeping only the shortlists: the cost it returns is the numpy path's to rounding
+(``tests/test_joint_search_kernel.py`` compares the two), and the numpy path stays as the
+reference and as the fallback for a signed distance that is not a grid
+(:class:`multiscope.models.sdf.ExactSDF`) or a machine without numba.
+
+Written here, not found in a library: no library offers a batched "nearest samples to a
+pair of lines, then a slid contact on an SDF"; numba is already the QP's and the SDF's
+compiler. The friction cones (step 3's last part) stay in numpy: they are evaluated at
+three contacts a candidate, where numpy is not the cost.
+
+The kernel is serial and GIL-free; :func:`poke_contacts` splits the candidates over a
+thread per core (as the SDF's queries: not numba's ``parallel=True``, whose default
+threading layer aborts when two Python threads call a parallel kernel at once).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multiscope.models.sdf import HAVE_NUMBA, WORKERS, GridSDF, thread_pool
+
+#: Candidates per thread below which one thread does it all.
+_MIN_PER_THREAD = 64
+
+if HAVE_NUMBA:
+    import numba
+
+    from multiscope.models.sdf import grid_cell
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _grid(table, origin, inv_h, h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
+        """The grid SDF's trilinear distance (and, with ``want_gradient``, its unit gradient) at one point:
+        :func:`multiscope.models.sdf.query_grid`'s arithmetic."""
+        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
+        qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        v3 = 0.0
+        for di in range(2):
+            wx = fx if di else 1.0 - fx
+            for dj in range(2):
+                wy = fy if dj else 1.0 - fy
+                for dm in range(2):
+                    w = wx * wy * (fz if dm else 1.0 - fz)
+                    v0 += w * table[i + di, j + dj, m + dm, 0]
+                    if want_gradient:
+                        v1 += w * table[i + di, j + dj, m + dm, 1]
+                        v2 += w * table[i + di, j + dj, m + dm, 2]
+                        v3 += w * table[i + di, j + dj, m + dm, 3]
+        ox, oy, oz = px - qx, py - qy, pz - qz
+        off2 = ox * ox + oy * oy + oz * oz
+        if off2 > 0.0:
+            b = max(v0, 0.0)
+            v0 = np.sqrt(off2 + b * b)
+            v1 = ox + b * v1
+            v2 = oy + b * v2
+            v3 = oz + b * v3
+        if want_gradient:
+            norm = np.sqrt(v1 * v1 + v2 * v2 + v3 * v3)
+            if norm < 1e-12:
+                norm = 1.0
+            v1, v2, v3 = v1 / norm, v2 / norm, v3 / norm
+        return v0, v1, v2, v3
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _affine(M, v, x0, x1, x2):  # pragma: no cover - compiled
+        """``M x + v`` for a 3 x 3 ``M`` (scalars: numba's ``@`` calls BLAS, far slower at this size)."""
+        return (M[0, 0] * x0 + M[0, 1] * x1 + M[0, 2] * x2 + v[0],
+                M[1, 0] * x0 + M[1, 1] * x1 + M[1, 2] * x2 + v[1],
+                M[2, 0] * x0 + M[2, 1] * x1 + M[2, 2] * x2 + v[2])
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _solve_spd3(H, g):  # pragma: no cover - compiled
+        """``H^-1 g`` for a symmetric positive definite 3 x 3 ``H`` (Cholesky, by hand for the same reason)."""
+        l00 = np.sqrt(H[0, 0])
+        l10 = H[1, 0] / l00
+        l20 = H[2, 0] / l00
+        l11 = np.sqrt(H[1, 1] - l10 * l10)
+        l21 = (H[2, 1] - l20 * l10) / l11
+        l22 = np.sqrt(H[2, 2] - l20 * l20 - l21 * l21)
+        y0 = g[0] / l00
+        y1 = (g[1] - l10 * y0) / l11
+        y2 = (g[2] - l20 * y0 - l21 * y1) / l22
+        x2 = y2 / l22
+        x1 = (y1 - l21 * x2) / l11
+        x0 = (y0 - l10 * x1 - l20 * x2) / l00
+        return x0, x1, x2
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def _smallest(values, count, out):  # pragma: no cover - compiled
+        """The indices of the ``count`` smallest of ``values`` into ``out`` (a partial selection sort:
+        ``count`` is a handful here)."""
+        n = values.shape[0]
+        taken = np.zeros(n, dtype=np.bool_)
+        for s in range(count):
+            best, where = np.inf, -1
+            for j in range(n):
+                if not taken[j] and (where < 0 or values[j] < best):
+                    best, where = values[j], j
+            taken[where] = True
+            out[s] = where
+
+    @numba.njit(nogil=True, cache=True)
+    def _poke_kernel(samples, normals, A, a, C, c, D, d, B, offset, sigma_s, slide_sigma, n_line, n_contact,
+                     n_cone, tool_table, tool_origin, tool_h, probe_table, probe_origin, probe_h,
+                     lo, hi, out_contact, out_tool, out_probe, out_cost):  # pragma: no cover - compiled
+        """For candidates ``lo:hi``: the ``n_cone`` best slid contacts of one poke (see
+        :func:`poke_contacts`)."""
+        P = samples.shape[0]
+        line_cost = np.empty(P)
+        near = np.empty(n_line, dtype=np.int64)
+        score = np.empty(n_line)
+        best = np.empty(n_contact, dtype=np.int64)
+        slid = np.empty((n_contact, 3))
+        tool_O = np.empty((n_contact, 3))
+        probe_O = np.empty((n_contact, 3))
+        cost = np.empty(n_contact)
+        top = np.empty(n_cone, dtype=np.int64)
+        H = np.empty((3, 3))
+        g = np.empty(3)
+        J = np.empty((6, 3))
+        r0 = np.empty(6)
+        inv_t = 1.0 / tool_h
+        inv_p = 1.0 / probe_h
+        t_hi = (tool_origin[0] + tool_h * (tool_table.shape[0] - 1), tool_origin[1] + tool_h * (tool_table.shape[1] - 1),
+                tool_origin[2] + tool_h * (tool_table.shape[2] - 1))
+        p_hi = (probe_origin[0] + probe_h * (probe_table.shape[0] - 1),
+                probe_origin[1] + probe_h * (probe_table.shape[1] - 1),
+                probe_origin[2] + probe_h * (probe_table.shape[2] - 1))
+        M = np.empty((4, 3))
+        b = np.empty(4)
+        zero = np.zeros(3)
+        for k in range(lo, hi):
+            Ak, ak, Ck, ck, Dk, dk = A[k], a[k], C[k], c[k], D[k], d[k]
+            # 1. Every sample's whitened line rows, B (A p + a) - offset = (B A) p + (B a - offset).
+            for r in range(4):
+                for j in range(3):
+                    M[r, j] = B[r, 0] * Ak[0, j] + B[r, 1] * Ak[1, j] + B[r, 2] * Ak[2, j]
+                b[r] = B[r, 0] * ak[0] + B[r, 1] * ak[1] + B[r, 2] * ak[2] - offset[r]
+            for p in range(P):
+                s0, s1, s2 = samples[p, 0], samples[p, 1], samples[p, 2]
+                s = 0.0
+                for r in range(4):
+                    v = M[r, 0] * s0 + M[r, 1] * s1 + M[r, 2] * s2 + b[r]
+                    s += v * v
+                line_cost[p] = s
+            if n_line < P:
+                threshold = np.partition(line_cost, n_line - 1)[n_line - 1]
+                filled = 0
+                for p in range(P):  # those below the n_line-th, then those at it, in sample order
+                    if line_cost[p] < threshold:
+                        near[filled] = p
+                        filled += 1
+                for p in range(P):
+                    if filled == n_line:
+                        break
+                    if line_cost[p] == threshold:
+                        near[filled] = p
+                        filled += 1
+            else:
+                for p in range(P):
+                    near[p] = p
+            # 2. The tool's surface at them; the best n_contact slid by one linear step.
+            for j in range(n_line):
+                p = near[j]
+                q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
+                x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
+                dist = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
+                score[j] = line_cost[p] + (dist / sigma_s) ** 2
+            _smallest(score, n_contact, best)
+            for j in range(n_contact):
+                p = near[best[j]]
+                q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
+                n0, n1, n2 = _affine(Ak, zero, normals[p, 0], normals[p, 1], normals[p, 2])
+                x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
+                dist, g0, g1, g2 = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2],
+                                         x0, x1, x2, True)
+                for i in range(3):  # the tool's gradient in W: C^T grad_O
+                    J[4, i] = (Ck[0, i] * g0 + Ck[1, i] * g1 + Ck[2, i] * g2) / sigma_s
+                J[5, 0], J[5, 1], J[5, 2] = n0 / sigma_s, n1 / sigma_s, n2 / sigma_s
+                for r in range(4):
+                    J[r, 0], J[r, 1], J[r, 2] = B[r, 0], B[r, 1], B[r, 2]
+                    r0[r] = B[r, 0] * q0 + B[r, 1] * q1 + B[r, 2] * q2 - offset[r]
+                r0[4] = dist / sigma_s
+                r0[5] = 0.0
+                for u in range(3):
+                    gu = 0.0
+                    for r in range(6):
+                        gu += J[r, u] * r0[r]
+                    g[u] = gu
+                    for v in range(3):
+                        h = 0.0
+                        for r in range(6):
+                            h += J[r, u] * J[r, v]
+                        H[u, v] = h + (1.0 / slide_sigma**2 if u == v else 0.0)
+                e0, e1, e2 = _solve_spd3(H, g)
+                slid[j, 0], slid[j, 1], slid[j, 2] = q0 - e0, q1 - e1, q2 - e2
+                # 3. Exactly at the slid contact: both lines, both surfaces.
+                total = 0.0
+                for r in range(4):
+                    v = B[r, 0] * slid[j, 0] + B[r, 1] * slid[j, 1] + B[r, 2] * slid[j, 2] - offset[r]
+                    total += v * v
+                total *= 0.5
+                xt = _affine(Ck, ck, slid[j, 0], slid[j, 1], slid[j, 2])
+                xp = _affine(Dk, dk, slid[j, 0], slid[j, 1], slid[j, 2])
+                dt = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2],
+                           xt[0], xt[1], xt[2], False)[0]
+                dp = _grid(probe_table, probe_origin, inv_p, probe_h, p_hi[0], p_hi[1], p_hi[2],
+                           xp[0], xp[1], xp[2], False)[0]
+                cost[j] = total + 0.5 * (dt / sigma_s) ** 2 + 0.5 * (dp / sigma_s) ** 2
+                tool_O[j, 0], tool_O[j, 1], tool_O[j, 2] = xt
+                probe_O[j, 0], probe_O[j, 1], probe_O[j, 2] = xp
+            _smallest(cost, n_cone, top)
+            for j in range(n_cone):
+                t = top[j]
+                out_cost[k, j] = cost[t]
+                for i in range(3):
+                    out_contact[k, j, i] = slid[t, i]
+                    out_tool[k, j, i] = tool_O[t, i]
+                    out_probe[k, j, i] = probe_O[t, i]
+
+
+    @numba.njit(nogil=True, cache=True)
+    def _penetration_kernel(points, G, g, tolerance, table, origin, h, lo, hi, out):  # pragma: no cover - compiled
+        """For candidates ``lo:hi``: ``out[k] += sum over points of max(depth - tolerance, 0) / tolerance``."""
+        inv_h = 1.0 / h
+        hx = origin[0] + h * (table.shape[0] - 1)
+        hy = origin[1] + h * (table.shape[1] - 1)
+        hz = origin[2] + h * (table.shape[2] - 1)
+        for k in range(lo, hi):
+            total = 0.0
+            for j in range(points.shape[0]):
+                x0, x1, x2 = _affine(G[k], g[k], points[j, 0], points[j, 1], points[j, 2])
+                depth = -_grid(table, origin, inv_h, h, hx, hy, hz, x0, x1, x2, False)[0]
+                if depth > tolerance:
+                    total += depth - tolerance
+            out[k] += total / tolerance
+
+
+def available(objects: dict) -> bool:
+    """Whether the kernel can stand in for the numpy path: numba, and grid SDFs for both objects."""
+    return HAVE_NUMBA and all(isinstance(objects[arm].geometry.sdf, GridSDF) for arm in ("tool", "probe"))
+
+
+def poke_contacts(samples, normals, A, a, C, c, D, d, B, offset, *, sigma_s: float, slide_sigma: float,
+                  n_line: int, n_contact: int, n_cone: int, tool_sdf: GridSDF, probe_sdf: GridSDF):
+    """One poke's ``n_cone`` best slid contacts for each of ``K`` candidate pose pairs.
+
+    The candidates' frames come as affine maps, one per candidate ``k``: a probe sample
+    ``p`` (O) lies in W at ``A[k] p + a[k]``; a W point ``x`` lies in the tool's O at
+    ``C[k] x + c[k]`` and in the probe's at ``D[k] x + d[k]``. ``B`` ``(4, 3)`` and
+    ``offset`` ``(4,)`` are both lines' whitened rows (a W point's rows are ``B x - offset``).
+
+    Returns:
+        ``contact (K, n_cone, 3)`` in W, the same points in the tool's and the probe's O,
+        and ``cost (K, n_cone)``: both lines and both surfaces, whitened, halved (as
+        :meth:`~multiscope.estimator.joint_search.PokeProfile.cost` before the cones).
+    """
+    K, P = len(A), len(samples)
+    n_line = min(n_line, P)
+    n_contact = min(n_contact, n_line)
+    n_cone = min(n_cone, n_contact)
+    out = (np.empty((K, n_cone, 3)), np.empty((K, n_cone, 3)), np.empty((K, n_cone, 3)), np.empty((K, n_cone)))
+    f = np.ascontiguousarray
+    args = (f(samples, dtype=float), f(normals, dtype=float), f(A, dtype=float), f(a, dtype=float),
+            f(C, dtype=float), f(c, dtype=float), f(D, dtype=float), f(d, dtype=float),
+            f(B, dtype=float), f(offset, dtype=float), float(sigma_s), float(slide_sigma),
+            int(n_line), int(n_contact), int(n_cone),
+            tool_sdf.table, tool_sdf.origin, tool_sdf.resolution, probe_sdf.table, probe_sdf.origin,
+            probe_sdf.resolution)
+    _split(_poke_kernel, args, K, out)
+    return out
+
+
+def _split(kernel, args, K, out):
+    """Run ``kernel(*args, lo, hi, *out)`` over the candidates ``0:K``, split over a thread per core."""
+    workers = max(1, min(WORKERS, K // _MIN_PER_THREAD))
+    if workers == 1:
+        kernel(*args, 0, K, *out)
+        return
+    bounds = np.linspace(0, K, workers + 1).astype(int)
+    jobs = [thread_pool().submit(kernel, *args, int(lo), int(hi), *out) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    for job in jobs:
+        job.result()
+
+
+def add_penetration(out, points, G, g, *, tolerance: float, tool_sdf: GridSDF) -> None:
+    """``out[k] +=`` the depth (in ``tolerance`` units) of ``points`` ``(Q, 3)`` beyond ``tolerance`` inside
+    the tool, the points lying in the tool's O at ``G[k] p + g[k]`` for candidate ``k``
+    (:meth:`~multiscope.estimator.joint_search.PokeProfile.penetration`, one poke)."""
+    f = np.ascontiguousarray
+    args = (f(points, dtype=float), f(G, dtype=float), f(g, dtype=float), float(tolerance),
+            tool_sdf.table, tool_sdf.origin, tool_sdf.resolution)
+    _split(_penetration_kernel, args, len(G), (out,))

@@ -1,0 +1,79 @@
+"""The joint search's compiled profile cost (multiscope.estimator.profile_kernel) against the numpy reference.
+
+The compiled path does the numpy path's arithmetic a candidate at a time (its own
+selection of the shortlists, its own 3 x 3 solve), so the two agree to rounding, not to
+the bit: the costs are compared relatively, and the shortlists by the contacts they
+choose. The candidates are drawn from the prior box, far from any truth, where the
+shortlists are least clear-cut, and at the truth.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from multiscope.arms import ARMS
+from multiscope.estimator import profile_kernel
+from multiscope.estimator.joint_search import PokeProfile, _translation
+from multiscope.transforms import rot_y
+
+pytest.importorskip("numba")
+
+from test_joint_search import TRUTH, _episode  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    objects, observations, _, config = _episode(0.05)
+    assert profile_kernel.available(objects)
+    rng = np.random.default_rng(7)
+    poses = {arm: rng.uniform(-1, 1, (300, 3)) * objects[arm].prior.half_widths for arm in ARMS}
+    for arm in ARMS:
+        poses[arm][0] = TRUTH[arm]
+    return objects, observations, config, poses
+
+
+def _frames(poses):
+    R_p, t_p = rot_y(poses["probe"][:, 2]), _translation(poses["probe"])
+    return R_p, t_p, np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2), _translation(poses["tool"])
+
+
+def test_each_pokes_slid_contacts_and_their_costs_match_numpys(recorded):
+    objects, observations, config, poses = recorded
+    compiled = PokeProfile(objects, observations, config)
+    reference = PokeProfile(objects, observations, config, compiled=False)
+    frames = _frames(poses)
+    for i in range(len(observations)):
+        contact, contact_O, cost = compiled._contacts(i, *frames)
+        want_contact, want_O, want_cost = reference._contacts_numpy(i, *frames)
+        assert cost.shape == want_cost.shape == (300, config.joint_search_cone_shortlist)
+        # The same few contacts, in any order: sort each candidate's by cost.
+        order, want_order = np.argsort(cost, axis=1), np.argsort(want_cost, axis=1)
+        rows = np.arange(300)[:, None]
+        np.testing.assert_allclose(cost[rows, order], want_cost[rows, want_order], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(contact[rows, order], want_contact[rows, want_order], rtol=0, atol=1e-10)
+        for arm in ARMS:
+            np.testing.assert_allclose(contact_O[arm][rows, order], want_O[arm][rows, want_order], rtol=0, atol=1e-10)
+
+
+def test_the_profile_cost_and_the_penetration_match_numpys(recorded):
+    objects, observations, config, poses = recorded
+    compiled = PokeProfile(objects, observations, config)
+    reference = PokeProfile(objects, observations, config, compiled=False)
+    penetration, want_penetration = compiled.penetration(poses), reference.penetration(poses)
+    assert np.count_nonzero(want_penetration) > 30  # the prior box holds pairs that overlap
+    np.testing.assert_allclose(penetration, want_penetration, rtol=1e-9, atol=1e-9)
+    (cost, chosen), (want_cost, want_chosen) = compiled.cost(poses, contacts=True), reference.cost(poses, contacts=True)
+    np.testing.assert_allclose(cost, want_cost, rtol=1e-9)
+    np.testing.assert_allclose(chosen, want_chosen, rtol=0, atol=1e-10)
+    assert cost[0] < np.quantile(cost, 0.01)  # the truth is among the cheapest: the cost is not trivially equal
+
+
+def test_a_shortlist_as_long_as_the_samples_keeps_every_sample(recorded):
+    """n_line >= the samples skips the selection; the kernel must then still match."""
+    objects, observations, config, poses = recorded
+    config = dataclasses.replace(config, joint_search_line_shortlist=10000)
+    few = {arm: poses[arm][:40] for arm in ARMS}
+    compiled = PokeProfile(objects, observations, config)
+    reference = PokeProfile(objects, observations, config, compiled=False)
+    np.testing.assert_allclose(compiled.cost(few), reference.cost(few), rtol=1e-9)
