@@ -356,7 +356,8 @@ OUT_OF_RANGE = {
     "joint_search_contact_shortlist": 0, "joint_search_cone_shortlist": 0, "joint_search_slide_sigma": 0.0,
     "joint_search_penetration_tolerance": 0.02, "joint_search_penetration_points": 0, "refine_restart_evaluations": 0,
     "mode_separation": [0.003, 0.0, 0.05], "covariance_floor": [0.0005, 0.0005, -0.01],
-    "consistency_alpha": 0.6, "filter_belief": "always",
+    "consistency_alpha": 0.6, "filter_belief": "always", "free_space": "yes", "free_space_tolerance": -0.001,
+    "free_space_sigma": 0.0, "free_space_step": 0.0,
 }
 
 

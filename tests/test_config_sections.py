@@ -57,7 +57,7 @@ def test_every_field_has_a_section_a_unit_and_a_meaning():
         assert "\n" not in meaning and not re.search(r"\. [A-Z]", meaning), (f.name, "one sentence")
     grouped = fields_by_section()
     assert {s: len(names) for s, names in grouped.items()} == {
-        "filter": 19, "scoring": 10, "refinement": 15, "search": 17, "models": 11, "ablations": 7}
+        "filter": 19, "scoring": 10, "refinement": 19, "search": 17, "models": 11, "ablations": 7}
     assert sorted(n for names in grouped.values() for n in names) == sorted(FIELDS)
     # No section is named like a field, so a top-level key is one or the other.
     assert not set(SECTIONS) & set(FIELDS)
@@ -68,11 +68,12 @@ def test_every_field_has_a_section_a_unit_and_a_meaning():
 def test_to_dict_is_unchanged_by_the_sections():
     # The digest of the defaults' record at the commit before the sections: the reproduce runner keys
     # resumable records on it, so the sections must not change a key, a value or the order.
-    # The keys the fit test added since (filter_belief, consistency_alpha) change the digest, as they change
-    # what a trial gives; without them it is the old one.
+    # The keys the fit test and the misses' evidence added since (filter_belief, consistency_alpha, free_space*)
+    # change the digest, as they change what a trial gives; without them it is the old one.
     record = EstimatorConfig().to_dict()
     assert list(record) == FIELDS and record["n_opp"] == 60 and record["losses"]["memory"] is True
-    added = {"filter_belief": "refined", "consistency_alpha": 0.01}
+    added = {"filter_belief": "refined", "consistency_alpha": 0.01, "free_space": True, "free_space_tolerance": 0.0005,
+             "free_space_sigma": 0.0005, "free_space_step": 0.002}
     assert {k: record.pop(k) for k in added} == added
     assert hashlib.sha1(json.dumps(record).encode()).hexdigest() == "88cb55905e24ac9ae9251f91928f935238556f4a"
 

@@ -36,7 +36,8 @@ MODELS = {"tool": load_model("wrench"), "probe": load_model("probe")}
 def _config(seed: int) -> EstimatorConfig:
     # Recorded before the fit test (estimator/consistency.py), which widens an inconsistent belief and so
     # changes later plans: with it off, the loop must give what it gave then.
-    return EstimatorConfig(seed=seed, consistency_alpha=0.0, **UNCHANGED["config"])
+    # Misses as evidence (estimator/free_space.py) came after too.
+    return EstimatorConfig(seed=seed, consistency_alpha=0.0, free_space=False, **UNCHANGED["config"])
 
 
 def _poses(estimate) -> list[float]:

@@ -40,7 +40,7 @@ def _fresh_result():
     episode = episode_from_dict(case["episode"])
     models = {"tool": load_model("wrench"), "probe": load_model("probe")}
     # The fit test (estimator/consistency.py) came after these were recorded: off, the estimates are the old ones.
-    config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, **unchanged["config"])
+    config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, free_space=False, **unchanged["config"])
     estimates, driver = estimate_episode(episode, models, config)
     return EstimateResult.from_estimates(estimates, config, tolerance=Tolerance(*OLD["estimate"]["tolerance"]),
                                          robot=episode.robot_config(), skipped=driver.skipped,
@@ -55,12 +55,13 @@ def fresh_result():
 def _without_new_keys(record: dict) -> dict:
     """A record without what the fit test added after the old records were written: each step's ``fit``
     (a trial record), the result's ``fit.chi2_test`` and the configuration's ``consistency_alpha`` and
-    ``filter_belief``."""
+    ``filter_belief``; and the configuration's keys for misses as evidence (``free_space*``)."""
     out = json.loads(json.dumps(record))
     for step in out.get("steps", []):
         step.pop("fit", None)
     out.get("fit", {}).pop("chi2_test", None)
-    for key in ("consistency_alpha", "filter_belief"):
+    for key in ("consistency_alpha", "filter_belief", "free_space", "free_space_tolerance", "free_space_sigma",
+                "free_space_step"):
         out.get("config", {}).pop(key, None)
     return out
 
@@ -132,7 +133,7 @@ def test_a_trial_record_reads_back_exactly_and_a_fresh_one_is_the_old_json():
     assert json.dumps(record.to_dict(), indent=1) == json.dumps(old, indent=1)
     assert TrialRecord.from_dict(record.to_dict(), "again") == record
     fresh = run_trial(TrialSpec(**OLD["trial"]["spec"]),
-                      EstimatorConfig(seed=0, consistency_alpha=0.0, **OLD["trial"]["config"]))
+                      EstimatorConfig(seed=0, consistency_alpha=0.0, free_space=False, **OLD["trial"]["config"]))
     typed = TrialRecord.from_dict(fresh, "fresh")
     assert typed.to_dict() == fresh and TrialRecord.from_dict(typed.to_dict(), "fresh") == typed
     if fingerprint() != OLD["fingerprint"]:

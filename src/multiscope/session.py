@@ -280,6 +280,8 @@ class PokeSession:
             (estimate,) = self.driver.feed(self.episode, [a]) or (None,)
             if estimate is None:
                 step = StepResult(a, None, self.driver.skipped[-1][1])
+                if self.driver.estimates and self.driver.estimates[-1].from_miss:  # the miss re-weighed the belief
+                    self.last = self.driver.estimates[-1]
             else:
                 self.last = estimate
                 step = StepResult(a, estimate)

@@ -304,6 +304,20 @@ class EstimatorConfig:
         0.01, "refinement", "—",
         "The chi-square test's false-alarm rate: below this p-value the pokes fit no pose of the belief, and it is "
         "widened (0: never test).")
+    # A miss as evidence (estimator/free_space.py): the probe's swept path was free space.
+    free_space: Flag = _key(
+        True, "refinement", "—",
+        "Count a poke that touched nothing against the pose pairs under which the probe would have crossed the "
+        "tool along its recorded path (the joint search's and the refined modes' costs).")
+    free_space_tolerance: _number(ge=0.0, le=0.01) = _key(
+        0.0005, "refinement", "m", "How deep the probe may seem to cross the tool on a miss before it costs (the "
+        "guarded move's detection depth, the models' error).")
+    free_space_sigma: _number(ge=1e-5, le=0.01) = _key(
+        0.0005, "refinement", "m",
+        "Depth beyond the tolerance that costs one standard deviation (the models' floor: a thin tool is crossed "
+        "a few millimetres deep at most).")
+    free_space_step: _number(ge=0.0002, le=0.02) = _key(
+        0.002, "refinement", "m", "Spacing of the positions checked along a miss's path.")
     covariance_floor: Noise3 = _key(
         (0.0005, 0.0005, float(np.deg2rad(0.5))), "models", "m, m, rad",
         "What the models themselves leave uncertain (x, z, theta), added to a reported covariance.")

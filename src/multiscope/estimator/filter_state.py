@@ -95,6 +95,7 @@ class ActionEstimate:
     covariance: dict[str, np.ndarray] | None = None  # arm -> (3, 3), from the joint refinement
     refined: bool = False
     fit: object | None = None  # the refined fit's FitTest (estimator/consistency.py), when a refinement ran
+    from_miss: bool = False  # the belief re-weighed on a poke that touched nothing (estimator/free_space.py)
 
 
 @dataclass
@@ -136,6 +137,7 @@ class FilterState:
         rng_state: the random stream's state (numpy ``bit_generator.state``).
         initial_poses: arm -> the first action's starting population (the prior draws).
         refined: arm -> ``(3,)`` the last joint refinement's poses (a start for the next).
+        free_sweeps: the :class:`~multiscope.estimator.free_space.FreeSweep` of each miss so far.
     """
 
     poses: dict[str, np.ndarray]
@@ -146,7 +148,7 @@ class FilterState:
     rng_state: dict
     initial_poses: dict[str, np.ndarray] | None = None
     refined: dict[str, np.ndarray] | None = None
-
+    free_sweeps: tuple = ()  # the misses so far (estimator/free_space.py FreeSweep), evidence for the posterior
 
 
 @dataclass

@@ -76,8 +76,8 @@ class PokeProfile:
         config: the :class:`~multiscope.estimator.config.EstimatorConfig`.
     """
 
-    def __init__(self, objects: dict, observations: list, config, compiled: bool = True):
-        self.objects, self.config, self.compiled = objects, config, compiled
+    def __init__(self, objects: dict, observations: list, config, compiled: bool = True, free_space=None):
+        self.objects, self.config, self.compiled, self.free_space = objects, config, compiled, free_space
         self.lines = LineModel(objects, observations, config)  # lines, their spreads, forces, frames
         self.n = len(observations)
         geo = objects["probe"].geometry
@@ -124,6 +124,8 @@ class PokeProfile:
             total += f2 * (np.sqrt(1.0 + 2.0 * poke_cost / f2) - 1.0)
             chosen[i] = contact
         total += c.joint_search_penetration_weight * self.penetration(poses)
+        if self.free_space is not None:
+            total += self.free_space.cost(poses)
         return (total, chosen) if contacts else total
 
     def _contacts(self, i: int, R_p, t_p, R_t_T, t_t):
@@ -241,20 +243,21 @@ class PokeProfile:
 
 def joint_search(objects: dict, observations: list, config, rng: np.random.Generator,
                  starts: list[dict[str, np.ndarray]], sample_prior: Callable[[str, int, np.random.Generator], np.ndarray],
-                 valid: Callable[[str, np.ndarray], np.ndarray]) -> list[dict[str, np.ndarray]]:
+                 valid: Callable[[str, np.ndarray], np.ndarray], free_space=None) -> list[dict[str, np.ndarray]]:
     """The best distinct pose pairs (arm -> ``(3,)``) of a cross-entropy search on :class:`PokeProfile`, best first.
 
     Args:
         starts: pairs to include in the first population (the filter's modes, the last estimate).
         sample_prior: ``(arm, n, rng) -> (n, 3)`` grasp-valid draws from the arm's prior box.
         valid: ``(arm, (n, 3)) -> (n,)`` whether each pose is a valid grasp (an invalid draw keeps its parent).
+        free_space: the misses' :class:`~multiscope.estimator.free_space.FreeSpace`, whose cost joins the profile's.
     Returns:
         At most ``config.joint_search_modes`` pairs, apart by ``config.mode_separation`` in either object.
     """
     if not observations:
         return []
     c = config
-    profile = PokeProfile(objects, observations, c)
+    profile = PokeProfile(objects, observations, c, free_space=free_space)
     K = c.joint_search_candidates
     starts = starts[:K]
     half = {arm: objects[arm].prior.half_widths for arm in ARMS}

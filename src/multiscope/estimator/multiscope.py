@@ -42,6 +42,7 @@ and never imports the simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable
 
@@ -54,6 +55,7 @@ from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.filter_state import (ActionEstimate, Carried, Consistency, FilterState, MemoryEntry,
                                                ObjectSetup, Proposal, timed)
 from multiscope.estimator.geometry import object_reach
+from multiscope.estimator.joint_search import distinct_modes
 from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.pair_model import (LossScales, PairEvaluation, PairModel, action_scales,
                                              consistency_check)
@@ -203,7 +205,7 @@ class MultiScope:
         carried_poses = carried.poses
         if c.refine:
             estimate, carried_poses = self.refine_estimate(estimate, carried.poses, memory, ev, score, poses,
-                                                           state.refined, t_action)
+                                                           state.refined, t_action, state.free_sweeps)
         elif c.filter_belief == "refined":
             estimate = self.posterior.filter_belief(estimate, memory, t_action)
         new_state = FilterState(
@@ -215,17 +217,42 @@ class MultiScope:
             rng_state=rng.bit_generator.state,
             initial_poses=proposal.initial,
             refined=None if not estimate.refined else {arm: estimate.poses[arm].copy() for arm in ARMS},
+            free_sweeps=state.free_sweeps,
         )
         return new_state, estimate
+
+    def note_miss(self, state: FilterState, sweep, last: ActionEstimate | None) -> tuple[FilterState, ActionEstimate | None]:
+        """A poke that touched nothing (``sweep``, a :class:`~multiscope.estimator.free_space.FreeSweep`): the new
+        state, which carries it into every later refinement and search, and, once there is a refined belief
+        (``last``, the estimate after the last action), that belief weighed against it.
+
+        The re-weighed belief refines from the carried pairs (best first) and the last estimate, as an
+        action's refinement does, with the new miss among the evidence: a mode the probe swept through
+        loses its weight, and the estimate moves to the best mode it did not cross. Nothing given is
+        changed; with ``free_space`` off, or before the first contact, only the state records the miss.
+        """
+        new_state = dataclasses.replace(state, free_sweeps=tuple(state.free_sweeps) + (sweep,))
+        c = self.config
+        if not (c.free_space and c.refine) or last is None or not state.memory:
+            return new_state, None
+        t_action = time.perf_counter()
+        pairs = ({arm: state.poses[arm][j] for arm in ARMS} for j in range(len(state.poses["tool"])))
+        modes = distinct_modes(pairs, c.refine_modes, c.mode_separation)
+        moved = dataclasses.replace(last, stage_s={}, from_miss=True)
+        estimate, carried = self.posterior.refine_from_modes(moved, state.poses, state.memory, modes, state.refined,
+                                                              t_action, new_state.free_sweeps)
+        refined = {arm: estimate.poses[arm].copy() for arm in ARMS} if estimate.refined else state.refined
+        return dataclasses.replace(new_state, poses=carried, refined=refined), estimate
 
     def refine_estimate(self, estimate: ActionEstimate, carried_poses: dict[str, np.ndarray],
                         memory: list[MemoryEntry], ev: PairEvaluation, score: np.ndarray,
                         poses: dict[str, np.ndarray], previous: dict[str, np.ndarray] | None,
-                        t_action: float) -> tuple[ActionEstimate, dict[str, np.ndarray]]:
+                        t_action: float, sweeps=()) -> tuple[ActionEstimate, dict[str, np.ndarray]]:
         """The joint refinement over every poke so far (:meth:`Posterior.refine_estimate
         <multiscope.estimator.posterior.Posterior.refine_estimate>`): a new estimate and the new carried
-        poses; nothing given is changed."""
-        return self.posterior.refine_estimate(estimate, carried_poses, memory, ev, score, poses, previous, t_action)
+        poses; nothing given is changed. ``sweeps``: the misses so far."""
+        return self.posterior.refine_estimate(estimate, carried_poses, memory, ev, score, poses, previous, t_action,
+                                              sweeps)
 
     def run(self, observations: list[ActionObservation],
             on_action: Callable[[int, ActionEstimate], None] | None = None) -> list[ActionEstimate]:

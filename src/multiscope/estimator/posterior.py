@@ -26,6 +26,7 @@ from multiscope.arms import ARMS
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.consistency import fit_test
 from multiscope.estimator.filter_state import ActionEstimate, MemoryEntry, ObjectSetup, timed
+from multiscope.estimator.free_space import FreeSpace
 from multiscope.estimator.joint_search import distinct_modes, joint_search
 from multiscope.estimator.observations import ActionObservation
 from multiscope.estimator.pair_model import PairEvaluation
@@ -57,7 +58,7 @@ class Posterior:
     def refine_estimate(self, estimate: ActionEstimate, carried_poses: dict[str, np.ndarray],
                         memory: list[MemoryEntry], ev: PairEvaluation, score: np.ndarray,
                         poses: dict[str, np.ndarray], previous: dict[str, np.ndarray] | None,
-                        t_action: float) -> tuple[ActionEstimate, dict[str, np.ndarray]]:
+                        t_action: float, sweeps=()) -> tuple[ActionEstimate, dict[str, np.ndarray]]:
         """The joint refinement over every poke so far: a new estimate with its covariance (and poses when kept).
 
         Returns it and the carried poses (arm -> ``(n, 3)``), with the refined pair in place of the
@@ -67,14 +68,21 @@ class Posterior:
         it fits every poke. Without a stated noise the residuals are in units of the model's own
         floors, and the refinement is kept. ``t_action`` (``time.perf_counter``) is when the action's
         update began: the new estimate's ``runtime_s`` counts from it, and its ``stage_s`` adds
-        ``joint_search`` and ``refine`` (without the joint search) to ``estimate``'s.
+        ``joint_search`` and ``refine`` (without the joint search) to ``estimate``'s. ``sweeps``: the
+        misses so far (:mod:`multiscope.estimator.free_space`), evidence against the modes they cross.
         """
+        return self.refine_from_modes(estimate, carried_poses, memory, self.modes(ev, score, poses, self.config.refine_modes),
+                                      previous, t_action, sweeps)
+
+    def refine_from_modes(self, estimate: ActionEstimate, carried_poses: dict[str, np.ndarray],
+                          memory: list[MemoryEntry], modes: list[dict], previous: dict[str, np.ndarray] | None,
+                          t_action: float, sweeps=()) -> tuple[ActionEstimate, dict[str, np.ndarray]]:
+        """:meth:`refine_estimate` from given starts ``modes`` (pairs, best first) rather than a filter step's."""
         c = self.config
         t0 = time.perf_counter()
         stage_s = dict(estimate.stage_s)
-        best, results = self.best_refinement([m.observation for m in memory],
-                                             self.modes(ev, score, poses, c.refine_modes), previous=previous,
-                                             stage_s=stage_s)
+        best, results = self.best_refinement([m.observation for m in memory], modes, previous=previous,
+                                             stage_s=stage_s, sweeps=sweeps)
         noisy = any(m.observation.sensor_sigma for m in memory)
         accepted = best is not None and (not noisy or best.max_residual <= c.refine_accept_residual)
         new_poses, covariance, test = estimate.poses, estimate.covariance, None
@@ -132,7 +140,7 @@ class Posterior:
 
     def best_refinement(self, observations: list[ActionObservation], modes: list[dict],
                         previous: dict[str, np.ndarray] | None = None,
-                        stage_s: dict[str, float] | None = None) -> tuple[Refinement | None, list[Refinement]]:
+                        stage_s: dict[str, float] | None = None, sweeps=()) -> tuple[Refinement | None, list[Refinement]]:
         """The lowest-cost refinement (:mod:`multiscope.estimator.refine`) that is a valid grasp, and every
         valid refinement tried (the belief's mixture, :func:`mixture_covariance`).
 
@@ -143,10 +151,12 @@ class Posterior:
         beyond ``refine_restart_residual``), the best and the previous estimate are restarted
         along the direction the pokes see least: each object turned about its own contact
         with the other (the probe about its tip), over its prior's range. The joint search's seconds
-        are added to ``stage_s`` (the caller's timings) as ``joint_search``.
+        are added to ``stage_s`` (the caller's timings) as ``joint_search``. A miss in ``sweeps`` adds its
+        cost (:class:`~multiscope.estimator.free_space.FreeSpace`) to each refinement's and to the search's.
         """
         best = None
         results: list[Refinement] = []
+        free = FreeSpace(self.objects, sweeps, self.config)
 
         def consider(start: dict, budget: int | None = None, candidate: bool = True,
                      margin: float = 0.0) -> Refinement | None:
@@ -154,6 +164,8 @@ class Posterior:
             result = refine(self.objects, observations, start, self.config, max_evaluations=budget)
             if result is None or not all(self.objects[arm].valid(result.poses[arm][None])[0] for arm in ARMS):
                 return None
+            if free:  # the misses: a mode the probe would have swept through costs more
+                result = dataclasses.replace(result, cost=result.cost + free.pair_cost(result.poses))
             results.append(result)
             if candidate and (best is None or result.cost < best.cost - margin):
                 best = result
@@ -162,14 +174,15 @@ class Posterior:
         for start in modes:
             consider(start)
         c = self.config
-        if c.joint_search and len(observations) >= c.joint_search_from:
+        # A miss cuts the valley one poke leaves: with misses the search runs from the first poke.
+        if c.joint_search and (len(observations) >= c.joint_search_from or free):
             # The filter's modes are where its sequential search went; the joint search looks for
             # the poses that fit every poke at once, and its modes compete on the same cost.
             # Its own stream (seed, poke count, 1), as the prior starts below.
             t0 = time.perf_counter()
             starts = list(modes) + ([previous] if previous is not None else [])
             found = joint_search(self.objects, observations, c, np.random.default_rng([c.seed, len(observations), 1]),
-                                 starts, self.sample_prior, self.valid)
+                                 starts, self.sample_prior, self.valid, free_space=free if free else None)
             if stage_s is not None:
                 timed(stage_s, "joint_search", t0)
             # Where the pokes leave a valley, the filter's modes (which weigh the memory and the

@@ -2,13 +2,13 @@
 
 A :class:`~multiscope.estimator.multiscope.FilterState` is written as one ``.npz``
 file of plain arrays plus a JSON header (``"format": "multiscope.filter_state"``,
-``"version": 1``) stored as text in the same file. Loading uses ``allow_pickle=False``
+``"version": 2``; version 1, without misses, is read too) stored as text in the same file. Loading uses ``allow_pickle=False``
 and checks every array's shape and finiteness, naming the file and the entry.
 
 What is stored: the carried pairs, their contacts, the memory (each earlier action's
 observation: both arms' ``W_T_E``, wrench, whitening and stated noise; its active flag
-and contact cloud), the last consistency score, the random stream's state and the
-last refinement. What is not: the loss scales and lines of action, which follow from
+and contact cloud), the last consistency score, the random stream's state, the
+last refinement and each miss's free sweep (E's poses in W). What is not: the loss scales and lines of action, which follow from
 the observations and the estimator's configuration and are recomputed on load, so a
 state is resumed by the estimator that made it (or one with the same objects and
 configuration): ``update(load_state(path, estimator), next_observation)``.
@@ -28,12 +28,15 @@ from multiscope.arms import ARMS
 from multiscope.errors import MultiscopeError
 from multiscope.estimator import losses as L
 from multiscope.estimator.filter_state import FilterState, MemoryEntry
+from multiscope.estimator.free_space import FreeSweep
 from multiscope.estimator.multiscope import MultiScope
 from multiscope.estimator.pair_model import action_scales
 from multiscope.estimator.observations import ActionObservation
 
 STATE_FORMAT = "multiscope.filter_state"
-STATE_VERSION = 1
+STATE_VERSION = 2
+#: Versions read: 1 has no misses (free sweeps).
+READABLE_VERSIONS = (1, 2)
 
 
 class StateError(MultiscopeError):
@@ -85,7 +88,12 @@ def save_state(state: FilterState, path: str | Path) -> Path:
             arrays[f"initial_{arm}"] = np.asarray(state.initial_poses[arm], dtype=float)
         if state.refined is not None:
             arrays[f"refined_{arm}"] = np.asarray(state.refined[arm], dtype=float)
+    for k, sweep in enumerate(state.free_sweeps):
+        arrays[f"sweep{k}_W_T_Et"] = np.asarray(sweep.W_T_Et, dtype=float)
+        arrays[f"sweep{k}_W_T_Ep_start"] = np.asarray(sweep.W_T_Ep_start, dtype=float)
+        arrays[f"sweep{k}_W_T_Ep_stop"] = np.asarray(sweep.W_T_Ep_stop, dtype=float)
     header = {"format": STATE_FORMAT, "version": STATE_VERSION, "n_actions": int(state.n_actions),
+              "sweeps": [int(sweep.action) for sweep in state.free_sweeps],
               "score_c_last": state.score_c_last, "rng_state": _rng_to_json(state.rng_state), "memory": memory,
               "carried": state.carried_contacts is not None, "initial": state.initial_poses is not None,
               "refined": state.refined is not None}
@@ -122,8 +130,8 @@ def load_state(path: str | Path, estimator: MultiScope) -> FilterState:
         raise StateError(f"{path}: header: not valid JSON") from None
     if not isinstance(header, dict) or header.get("format") != STATE_FORMAT:
         raise StateError(f"{path}: format: expected {STATE_FORMAT!r}, got {header.get('format') if isinstance(header, dict) else header!r}")
-    if header.get("version") != STATE_VERSION:
-        raise StateError(f"{path}: version: expected {STATE_VERSION}, got {header.get('version')!r}")
+    if header.get("version") not in READABLE_VERSIONS:
+        raise StateError(f"{path}: version: expected one of {list(READABLE_VERSIONS)}, got {header.get('version')!r}")
 
     def array(key: str, shape: tuple) -> np.ndarray:
         if key not in arrays:
@@ -164,10 +172,17 @@ def load_state(path: str | Path, estimator: MultiScope) -> FilterState:
         rng_state = _rng_from_json(header["rng_state"])
         np.random.default_rng().bit_generator.state = rng_state  # refuses a malformed state
         score_c_last = None if header.get("score_c_last") is None else float(header["score_c_last"])
+        sweeps = []
+        for k, action in enumerate(header.get("sweeps", [])):
+            if isinstance(action, bool) or not isinstance(action, int) or action < 0:
+                raise StateError(f"{path}: sweeps[{k}]: expected an action index >= 0, got {str(action)[:40]!r}")
+            sweeps.append(FreeSweep(action, array(f"sweep{k}_W_T_Et", (4, 4)), array(f"sweep{k}_W_T_Ep_start", (4, 4)),
+                                    array(f"sweep{k}_W_T_Ep_stop", (4, 4))))
         n_actions = header["n_actions"]
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 0:
             raise StateError(f"{path}: n_actions: expected a whole number >= 0, got {str(n_actions)[:40]!r}")
     except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
         raise StateError(f"{path}: inconsistent filter state ({type(exc).__name__}: {exc})") from None
     return FilterState(poses=poses, memory=memory, carried_contacts=carried, score_c_last=score_c_last,
-                       n_actions=n_actions, rng_state=rng_state, initial_poses=initial, refined=refined)
+                       n_actions=n_actions, rng_state=rng_state, initial_poses=initial, refined=refined,
+                       free_sweeps=tuple(sweeps))

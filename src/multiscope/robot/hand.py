@@ -33,7 +33,6 @@ from functools import cached_property
 
 import numpy as np
 
-from multiscope.models.sdf import placed_distance_summary
 from multiscope.transforms import pose2d_to_matrix
 
 PAD_WIDTH = 0.018  # m, along x
@@ -165,6 +164,8 @@ class GraspRule:
     def _placed(self, poses: np.ndarray, points_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand points ``points_E`` in each object's frame at ``poses`` ``(n, 3)``: their least signed distance
         ``(n,)`` and how many lie inside the object ``(n,)``."""
+        from multiscope.models.sdf import placed_distance_summary  # here: multiscope.models imports this module
+
         E_T_O = pose2d_to_matrix(poses)
         R, t = E_T_O[:, :3, :3], E_T_O[:, :3, 3]
         R_T = np.swapaxes(R, 1, 2)  # p_O = R^T (p_E - t)
