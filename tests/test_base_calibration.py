@@ -130,6 +130,17 @@ def test_calibrate_from_episodes_on_the_command_line_moves_the_base_towards_the_
     assert main(["calibrate", "--from-episodes", str(tmp_path / "other"), "--robot", str(robot_yaml)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "other/episode.json: its probe arm's base pose is not" in err, err
+    # An estimate.json beside an episode that is the estimate of another episode is refused too.
+    (tmp_path / "third").mkdir()
+    assert main(["estimate", str(tmp_path / "ep" / "episode.json"), "--out", str(tmp_path / "third" / "estimate.json"),
+                 "--config", "benchmarks/configs/online_fast.yaml", "--particles", "12"]) == 0
+    data = json.loads((tmp_path / "ep" / "episode.json").read_text())
+    data["actions"] = data["actions"][:4]
+    (tmp_path / "third" / "episode.json").write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(["calibrate", "--from-episodes", str(tmp_path / "third"), "--robot", str(robot_yaml)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "third/estimate.json: it is the estimate of" in err, err
 
 
 def test_calibrate_takes_a_recording_or_episodes_not_both(tmp_path, capsys):

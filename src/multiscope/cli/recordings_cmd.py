@@ -16,7 +16,6 @@ import logging
 
 import argparse
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -365,7 +364,15 @@ def _calibrate_from_episodes(args) -> int:
         episodes.append(episode)
         models.append(episode_models(episode, str(path)))
         estimate = path.with_name("estimate.json")
-        starts.append({arm: load_result(estimate).final.arm(arm).pose for arm in ARMS} if estimate.is_file() else None)
+        result = load_result(estimate) if estimate.is_file() else None
+        # A start from another episode's estimate would start this one's search from the wrong poses: the episode
+        # it names, where that file is here, must be this one (the same bytes).
+        named = Path(result.episode) if result is not None and result.episode else None
+        if named is not None and named.is_file() and named.resolve() != path.resolve() \
+                and named.read_bytes() != path.read_bytes():
+            raise EpisodeError(f"{estimate}: it is the estimate of {result.episode}, not of {path} beside it; "
+                               "move it or estimate this episode again")
+        starts.append({arm: result.final.arm(arm).pose for arm in ARMS} if result is not None else None)
 
     def said(i, poses):
         print(f"  {paths[i]}: estimated (no estimate.json beside it)", flush=True)
