@@ -235,6 +235,37 @@ def test_a_true_friction_changes_the_wrench_only_through_physics(ideal):
             assert e1.wrenches["tool"][i].tolist() == e0.wrenches["tool"][i].tolist()
 
 
+def test_a_compliant_grasp_turns_each_object_by_its_moment_over_the_stiffness_during_the_poke_only(ideal):
+    """Each poke's turn is the rigid poke's moment about E (y) over the stiffness, analytically; the truth (the
+    pose before the poke) and the tool arm are as in the ideal world; the contact moves, by about the turn times
+    its lever, and the recorded wrench with it."""
+    from multiscope.robot.config import load_robot_config
+
+    e0, t0 = ideal
+    e1, t1 = _simulate(_world(grasp_compliance={"stiffness_Nm_per_rad": 30.0}))
+    assert {k: v.tolist() for k, v in t1.poses.items()} == {k: v.tolist() for k, v in t0.poses.items()}
+    assert e1.joint_positions["tool"].tolist() == e0.joint_positions["tool"].tolist()
+    assert t1.meta["world"]["draws"]["grasp_stiffness_Nm_per_rad"] == 30.0
+    robot = load_robot_config()
+    pokes = t1.meta["world"]["draws"]["pokes"]
+    largest = 0.0
+    for i, action in enumerate(t0.actions):
+        assert action["contact"] == "tool"
+        turns = pokes[i]["grasp_turn_rad"]
+        force_W = t0.forces_W["tool"][i]
+        for k, (arm, f) in enumerate((("tool", force_W), ("probe", -force_W))):
+            W_T_E = robot.arm(arm).fk(e0.joint_positions[arm][i])
+            r_E = W_T_E[:3, :3].T @ (t0.contact_points_W[i] - W_T_E[:3, 3])
+            moment = np.cross(r_E, W_T_E[:3, :3].T @ f)
+            assert turns[k] == pytest.approx(moment[1] / 30.0, rel=1e-6, abs=1e-9)  # PyBullet's link pose vs our FK
+        lever = np.linalg.norm(t0.contact_points_W[i] - robot.arm("tool").fk(e0.joint_positions["tool"][i])[:3, 3])
+        moved = np.linalg.norm(t1.contact_points_W[i] - t0.contact_points_W[i])
+        assert moved <= abs(turns[0]) * lever + abs(turns[1]) * 0.2 + 1e-3
+        largest = max(largest, abs(turns[0]))
+    assert np.rad2deg(largest) > 0.2  # the pokes do turn the tool
+    assert any(not np.allclose(e1.wrenches["tool"][i], e0.wrenches["tool"][i], atol=1e-6) for i in range(POKES))
+
+
 def test_a_true_mesh_changes_the_gripper_opening_the_robot_measures(ideal):
     e0, _ = ideal
     e1, t1 = _simulate(_world(mesh={"scale_std": 0.0, "surface_offset_range_m": [0.0003, 0.0003]}))

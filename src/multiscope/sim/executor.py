@@ -41,7 +41,7 @@ from multiscope.robot.config import RobotConfig, load_robot_config
 from multiscope.sim.poke import NORMAL_FORCE, SIM_MU, ExecutedPoke, execute_poke
 from multiscope.sim.wrench import TORQUE_FLOOR_LENGTH, add_wrench_noise, recorded_wrench, stated_covariance
 from multiscope.sim.world import SimWorld, hold_problem
-from multiscope.transforms import invert
+from multiscope.transforms import invert, rot_y
 
 MAX_OFFSET_DRAWS = 1000
 
@@ -200,6 +200,8 @@ class SimExecutor:
         if changes:
             true_plan = dataclasses.replace(plan, **changes)
         executed = execute_poke(self.world, true_plan, normal_force=self.normal_force, mu=self.mu)
+        if world.grasp_stiffness is not None and executed.contact == "tool":
+            executed = self._execute_turned(true_plan, executed, k)
         executed.plan = plan  # the record keeps what was commanded
         self.executed.append(executed)
         self._q_tool.append(self.world.q["tool"].copy())
@@ -223,6 +225,26 @@ class SimExecutor:
                 cov[arm] = stated + cov.get(arm, 0.0)
         return Measurement(q=q_read, widths=dict(self.world.widths), wrench=wrench, covariance=cov,
                            travel=float(executed.travel), contact_detected=bool(executed.measured))
+
+    def _execute_turned(self, plan: PlannedPoke, rigid, k: int):
+        """The poke again with both held objects turned in their grasps by the rigid poke's moment
+        (``grasp_compliance``), then turned back; the turned poke is what happened."""
+        world, turns, before = self.mismatch, {}, {}
+        force = {"tool": rigid.force_W, "probe": -rigid.force_W}
+        for arm in ARMS:
+            turns[arm] = world.grasp_turn(self.world.W_T_E(arm), rigid.contact_W, force[arm])
+            before[arm] = self.world.held[arm].E_T_O.copy()
+            turn = np.eye(4)
+            turn[:3, :3] = rot_y(turns[arm])
+            self.world.set_in_hand(arm, turn @ before[arm])  # about E's origin, the pads' centre
+        try:
+            turned = execute_poke(self.world, plan, normal_force=self.normal_force, mu=self.mu)
+        finally:
+            for arm in ARMS:
+                self.world.set_in_hand(arm, before[arm])
+        world.record_turn(k, turns)
+        # A turned object the probe no longer meets as the rigid one (a miss, or another part) keeps the rigid poke.
+        return turned if turned.contact == "tool" else rigid
 
     def truth(self) -> Truth:
         """What happened, for scoring only: the true poses and each executed poke's contact and force."""

@@ -29,6 +29,11 @@ How each source acts (frames and units as in DESIGN.md):
 - ``offsets``: random true offsets from a clipped Gaussian (see the spec), and an offset along E's
   y and a tilt about E's x and z axes for the held objects (the estimator's SE(2) cannot hold
   them; scoring compares the in-plane pose).
+- ``grasp_compliance``: while a poke pushes, each held object turns about its E's y axis (the axis
+  through the pads) by ``tau_y / k``, ``tau_y`` the contact force's moment about E (in E) and ``k``
+  the stiffness; the poke is executed again with both objects turned (the contact, the force and
+  the probe's stop are the turned objects'), and they turn back after it. The truth is the pose
+  before the poke; the turn of each poke goes to truth.json.
 """
 
 from __future__ import annotations
@@ -68,6 +73,7 @@ class WorldDraw:
         mu: the true friction coefficient.
         mesh: arm -> ``{"scale": s, "surface_offset_m": d}``.
         hold: arm -> ``{"y_m", "tilt_x_rad", "tilt_z_rad"}``, out of the x-z plane.
+        grasp_stiffness: N·m/rad, the grasps' torsional stiffness about E's y (None: rigid).
         pokes: per poke, what was drawn then (the drift and the noise added), for truth.json.
     """
 
@@ -80,6 +86,7 @@ class WorldDraw:
     mu: float | None = None
     mesh: dict[str, dict] = field(default_factory=dict)
     hold: dict[str, dict] = field(default_factory=dict)
+    grasp_stiffness: float | None = None
     pokes: list[dict] = field(default_factory=list)
     _poke_rngs: dict = field(default_factory=dict, repr=False)
 
@@ -193,6 +200,19 @@ class WorldDraw:
                           self.spec.get("ft_quantisation", "torque_step_Nm")], 3)
         return np.round(np.asarray(wrench, dtype=float) / step) * step
 
+    def grasp_turn(self, W_T_E: np.ndarray, contact_W: np.ndarray, force_W: np.ndarray) -> float:
+        """rad: how far a held object turns about its E's y under ``force_W`` (N, on the object) at ``contact_W``
+        (``grasp_compliance``; 0 when rigid)."""
+        if self.grasp_stiffness is None:
+            return 0.0
+        R, t = W_T_E[:3, :3], W_T_E[:3, 3]
+        moment_E = np.cross(R.T @ (np.asarray(contact_W) - t), R.T @ np.asarray(force_W))
+        return float(moment_E[1] / self.grasp_stiffness)
+
+    def record_turn(self, poke: int, turns: dict) -> None:
+        """Record a poke's grasp turns (arm -> rad) for truth.json."""
+        self._poke_record(poke, "grasp_turn_rad", np.array([turns[arm] for arm in ARMS]))
+
     # ------------------------------------------------------------------ the record
 
     def to_dict(self) -> dict:
@@ -215,6 +235,8 @@ class WorldDraw:
             d["mesh"] = {arm: dict(v) for arm, v in self.mesh.items()}
         if self.hold:
             d["hold_out_of_plane"] = {arm: dict(v) for arm, v in self.hold.items()}
+        if self.grasp_stiffness is not None:
+            d["grasp_stiffness_Nm_per_rad"] = self.grasp_stiffness
         if self.pokes:
             d["pokes"] = [dict(p) for p in self.pokes]
         return out
@@ -279,6 +301,8 @@ def draw_world(world, seed: int) -> WorldDraw | None:
         y, tilt = spec.get("offsets", "y_std_m"), np.deg2rad(spec.get("offsets", "tilt_std_deg"))
         draw.hold = {arm: {"y_m": float(y * rng.standard_normal()), "tilt_x_rad": float(tilt * rng.standard_normal()),
                            "tilt_z_rad": float(tilt * rng.standard_normal())} for arm in ARMS}
+    if on("grasp_compliance"):
+        draw.grasp_stiffness = float(spec.get("grasp_compliance", "stiffness_Nm_per_rad"))
     return draw
 
 

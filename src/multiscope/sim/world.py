@@ -246,6 +246,11 @@ class SimWorld:
         self._place(arm_name)
         return self.held[arm_name]
 
+    def set_in_hand(self, arm_name: str, E_T_O: np.ndarray) -> None:
+        """Move a held object to ``E_T_O`` ``(4, 4)`` in its hand (no grasp check: a grasp that gives)."""
+        self.held[arm_name].E_T_O = np.asarray(E_T_O, dtype=float).copy()
+        self._place(arm_name)
+
     def _place(self, arm_name: str) -> None:
         held = self.held.get(arm_name)
         if held is None:

@@ -143,6 +143,11 @@ SOURCES: dict[str, tuple[str, dict]] = {
         "recorded as each poke's sensor covariance (added to --noise's); the drawn errors themselves stay in "
         "the truth",
         {"force_std_N": (_positive, "N"), "torque_std_Nm": (_positive, "N·m")}),
+    "grasp_compliance": (
+        "the held objects turn in the fingers under a poke's moment, about the axis through the pads (E's y): "
+        "each by the contact force's moment about its E over a torsional stiffness, while the poke pushes "
+        "(elastic: each is back where it was after the poke)",
+        {"stiffness_Nm_per_rad": (_positive, "N·m/rad")}),
 }
 TOP_KEYS = ("format", "version", "name", "description", *SOURCES)
 #: The sources that say what the robot states, not how the world differs: kept on in :meth:`WorldSpec.only`.

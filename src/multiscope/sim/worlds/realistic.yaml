@@ -1,6 +1,6 @@
 # A realistic world: two calibrated Franka Pandas whose wrists report Franka's own external-wrench estimate,
 # holding printed or machined objects. Every magnitude says where it comes from; "assumed" says why.
-# Grasp compliance (the object turning in the fingers under a poke's moment) is not simulated yet.
+# A grasp's slip (beyond the pads' friction) is not simulated: the pokes' moments stay below it (grasp_compliance).
 # stated_sensor is not a mismatch: it is what the simulated robot states of its own sensors.
 format: multiscope.world
 version: 1
@@ -100,3 +100,11 @@ stated_sensor:
   # drift 0.04 N in quadrature (0.16 N); the torque's 0.005, 0.001 and 0.001 N·m likewise (0.0052 N·m).
   force_std_N: 0.16
   torque_std_Nm: 0.0052
+
+grasp_compliance:
+  enabled: true
+  # Assumed: the Franka Hand's datasheet gives no torsional stiffness of a grasp. 30 N·m/rad turns an object
+  # 0.6 deg under a 3 N poke 10 cm from the pads (0.3 N·m). The pads' friction limit, 2 x (2/3) mu F r =
+  # 2 x (2/3) x 0.5 x 70 N x 9 mm = 0.4 N·m (70 N continuous grip force: Franka Hand datasheet; pads 18 mm
+  # wide), is above the pokes' moments, so the grasp gives without slipping.
+  stiffness_Nm_per_rad: 30.0
