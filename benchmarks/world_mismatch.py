@@ -30,7 +30,7 @@ from multiscope.sim.world_spec import MISMATCHES, load_world
 SEEDS = list(range(1000, 1010))
 #: The order the worlds run in (the first ones first, so an interrupted run has the baselines).
 ORDER = ("ideal", "realistic", "base_residual", "ft_bias", "joint_offsets", "friction", "mesh", "offsets",
-         "ft_noise", "ft_drift", "ft_lowpass", "ft_quantisation", "encoder_noise")
+         "ft_noise", "ft_drift", "ft_lowpass", "ft_quantisation", "encoder_noise", "grasp_compliance")
 
 
 def world_files(out: Path) -> dict[str, str]:
