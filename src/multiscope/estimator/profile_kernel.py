@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from multiscope.models.sdf import HAVE_NUMBA, WORKERS, GridSDF, thread_pool
+from multiscope.models.sdf import HAVE_NUMBA, WORKERS, GridSDF, run_split
 
 #: Candidates per thread below which one thread does it all.
 _MIN_PER_THREAD = 64
@@ -33,43 +33,12 @@ _MIN_PER_THREAD = 64
 if HAVE_NUMBA:
     import numba
 
-    from multiscope.models.sdf import grid_cell
+    from multiscope.models.sdf import grid_box, grid_sample
 
     @numba.njit(nogil=True, cache=True, inline="always")
     def _grid(table, origin, inv_h, h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
-        """The grid SDF's trilinear distance (and, with ``want_gradient``, its unit gradient) at one point:
-        :func:`multiscope.models.sdf.query_grid`'s arithmetic."""
-        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
-        qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
-        v0 = 0.0
-        v1 = 0.0
-        v2 = 0.0
-        v3 = 0.0
-        for di in range(2):
-            wx = fx if di else 1.0 - fx
-            for dj in range(2):
-                wy = fy if dj else 1.0 - fy
-                for dm in range(2):
-                    w = wx * wy * (fz if dm else 1.0 - fz)
-                    v0 += w * table[i + di, j + dj, m + dm, 0]
-                    if want_gradient:
-                        v1 += w * table[i + di, j + dj, m + dm, 1]
-                        v2 += w * table[i + di, j + dj, m + dm, 2]
-                        v3 += w * table[i + di, j + dj, m + dm, 3]
-        ox, oy, oz = px - qx, py - qy, pz - qz
-        off2 = ox * ox + oy * oy + oz * oz
-        if off2 > 0.0:
-            b = max(v0, 0.0)
-            v0 = np.sqrt(off2 + b * b)
-            v1 = ox + b * v1
-            v2 = oy + b * v2
-            v3 = oz + b * v3
-        if want_gradient:
-            norm = np.sqrt(v1 * v1 + v2 * v2 + v3 * v3)
-            if norm < 1e-12:
-                norm = 1.0
-            v1, v2, v3 = v1 / norm, v2 / norm, v3 / norm
-        return v0, v1, v2, v3
+        """The grid SDF's distance (and unit gradient) at one point (:func:`multiscope.models.sdf.grid_sample`)."""
+        return grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, want_gradient)
 
     @numba.njit(nogil=True, cache=True, inline="always")
     def _affine(M, v, x0, x1, x2):  # pragma: no cover - compiled
@@ -129,13 +98,10 @@ if HAVE_NUMBA:
         g = np.empty(3)
         J = np.empty((6, 3))
         r0 = np.empty(6)
-        inv_t = 1.0 / tool_h
-        inv_p = 1.0 / probe_h
-        t_hi = (tool_origin[0] + tool_h * (tool_table.shape[0] - 1), tool_origin[1] + tool_h * (tool_table.shape[1] - 1),
-                tool_origin[2] + tool_h * (tool_table.shape[2] - 1))
-        p_hi = (probe_origin[0] + probe_h * (probe_table.shape[0] - 1),
-                probe_origin[1] + probe_h * (probe_table.shape[1] - 1),
-                probe_origin[2] + probe_h * (probe_table.shape[2] - 1))
+        inv_t, t_hx, t_hy, t_hz = grid_box(tool_table, tool_origin, tool_h)
+        inv_p, p_hx, p_hy, p_hz = grid_box(probe_table, probe_origin, probe_h)
+        t_hi = (t_hx, t_hy, t_hz)
+        p_hi = (p_hx, p_hy, p_hz)
         M = np.empty((4, 3))
         b = np.empty(4)
         zero = np.zeros(3)
@@ -232,10 +198,7 @@ if HAVE_NUMBA:
     @numba.njit(nogil=True, cache=True)
     def _penetration_kernel(points, G, g, tolerance, table, origin, h, lo, hi, out):  # pragma: no cover - compiled
         """For candidates ``lo:hi``: ``out[k] += sum over points of max(depth - tolerance, 0) / tolerance``."""
-        inv_h = 1.0 / h
-        hx = origin[0] + h * (table.shape[0] - 1)
-        hy = origin[1] + h * (table.shape[1] - 1)
-        hz = origin[2] + h * (table.shape[2] - 1)
+        inv_h, hx, hy, hz = grid_box(table, origin, h)
         for k in range(lo, hi):
             total = 0.0
             for j in range(points.shape[0]):
@@ -283,14 +246,7 @@ def poke_contacts(samples, normals, A, a, C, c, D, d, B, offset, *, sigma_s: flo
 
 def _split(kernel, args, K, out):
     """Run ``kernel(*args, lo, hi, *out)`` over the candidates ``0:K``, split over a thread per core."""
-    workers = max(1, min(WORKERS, K // _MIN_PER_THREAD))
-    if workers == 1:
-        kernel(*args, 0, K, *out)
-        return
-    bounds = np.linspace(0, K, workers + 1).astype(int)
-    jobs = [thread_pool().submit(kernel, *args, int(lo), int(hi), *out) for lo, hi in zip(bounds[:-1], bounds[1:])]
-    for job in jobs:
-        job.result()
+    run_split(kernel, args, K, out, max(1, min(WORKERS, K // _MIN_PER_THREAD)))
 
 
 def add_penetration(out, points, G, g, *, tolerance: float, tool_sdf: GridSDF) -> None:

@@ -85,121 +85,82 @@ try:  # numba is a dependency; the fallback keeps the package importable without
         m = min(int(gz), nz - 2)
         return qx, qy, qz, i, j, m, gx - i, gy - j, gz - m
 
-    @numba.njit(nogil=True, cache=True)
-    def _query_kernel(table, origin, resolution, points, distance, gradient):  # pragma: no cover - compiled
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def grid_box(table, origin, resolution):  # pragma: no cover - compiled
+        """``1 / resolution`` and the grid box's far corner (x, y, z), as :func:`grid_sample` takes them."""
+        return (1.0 / resolution, origin[0] + resolution * (table.shape[0] - 1),
+                origin[1] + resolution * (table.shape[1] - 1), origin[2] + resolution * (table.shape[2] - 1))
+
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
+        """The trilinear distance at one point (with ``want_gradient``, also the unit gradient), with the
+        outside-the-grid bound: :func:`query_grid`'s arithmetic, corner by corner in the same order (so the
+        distance is the same to the bit as :func:`query_grid_distance`'s)."""
         nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
-        inv_h = 1.0 / resolution
-        hx = origin[0] + resolution * (nx - 1)
-        hy = origin[1] + resolution * (ny - 1)
-        hz = origin[2] + resolution * (nz - 1)
-        for k in range(points.shape[0]):
-            px, py, pz = points[k, 0], points[k, 1], points[k, 2]
-            qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
-            w000 = (1 - fx) * (1 - fy) * (1 - fz)
-            w001 = (1 - fx) * (1 - fy) * fz
-            w010 = (1 - fx) * fy * (1 - fz)
-            w011 = (1 - fx) * fy * fz
-            w100 = fx * (1 - fy) * (1 - fz)
-            w101 = fx * (1 - fy) * fz
-            w110 = fx * fy * (1 - fz)
-            w111 = fx * fy * fz
-            v0 = 0.0
-            v1 = 0.0
-            v2 = 0.0
-            v3 = 0.0
-            for di in range(2):
-                for dj in range(2):
-                    for dm in range(2):
-                        if di == 0:
-                            if dj == 0:
-                                w = w001 if dm else w000
-                            else:
-                                w = w011 if dm else w010
-                        else:
-                            if dj == 0:
-                                w = w101 if dm else w100
-                            else:
-                                w = w111 if dm else w110
-                        v0 += w * table[i + di, j + dj, m + dm, 0]
+        qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+        v0 = 0.0
+        v1 = 0.0
+        v2 = 0.0
+        v3 = 0.0
+        for di in range(2):
+            wx = fx if di else 1 - fx
+            for dj in range(2):
+                wy = fy if dj else 1 - fy
+                for dm in range(2):
+                    w = wx * wy * (fz if dm else 1 - fz)
+                    v0 += w * table[i + di, j + dj, m + dm, 0]
+                    if want_gradient:
                         v1 += w * table[i + di, j + dj, m + dm, 1]
                         v2 += w * table[i + di, j + dj, m + dm, 2]
                         v3 += w * table[i + di, j + dj, m + dm, 3]
-            ox, oy, oz = px - qx, py - qy, pz - qz
-            off2 = ox * ox + oy * oy + oz * oz
-            if off2 > 0.0:
-                b = max(v0, 0.0)
-                v0 = np.sqrt(off2 + b * b)
-                v1 = ox + b * v1
-                v2 = oy + b * v2
-                v3 = oz + b * v3
+        ox, oy, oz = px - qx, py - qy, pz - qz
+        off2 = ox * ox + oy * oy + oz * oz
+        if off2 > 0.0:
+            b = max(v0, 0.0)
+            v0 = np.sqrt(off2 + b * b)
+            v1 = ox + b * v1
+            v2 = oy + b * v2
+            v3 = oz + b * v3
+        if want_gradient:
             norm = np.sqrt(v1 * v1 + v2 * v2 + v3 * v3)
             if norm < 1e-12:
                 norm = 1.0
+            v1, v2, v3 = v1 / norm, v2 / norm, v3 / norm
+        return v0, v1, v2, v3
+
+    @numba.njit(nogil=True, cache=True)
+    def _query_kernel(table, origin, resolution, points, distance, gradient):  # pragma: no cover - compiled
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
+        for k in range(points.shape[0]):
+            v0, v1, v2, v3 = grid_sample(table, origin, inv_h, hx, hy, hz, points[k, 0], points[k, 1], points[k, 2],
+                                         True)
             distance[k] = v0
-            gradient[k, 0] = v1 / norm
-            gradient[k, 1] = v2 / norm
-            gradient[k, 2] = v3 / norm
+            gradient[k, 0] = v1
+            gradient[k, 1] = v2
+            gradient[k, 2] = v3
 
     @numba.njit(nogil=True, cache=True)
     def _distance_kernel(table, origin, resolution, points, distance):  # pragma: no cover - compiled
         # _query_kernel's distance, operation for operation (the same value to the bit), without the gradient.
-        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
-        inv_h = 1.0 / resolution
-        hx = origin[0] + resolution * (nx - 1)
-        hy = origin[1] + resolution * (ny - 1)
-        hz = origin[2] + resolution * (nz - 1)
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
         for k in range(points.shape[0]):
-            px, py, pz = points[k, 0], points[k, 1], points[k, 2]
-            qx, qy, qz, i, j, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
-            v0 = 0.0
-            v0 += (1 - fx) * (1 - fy) * (1 - fz) * table[i, j, m, 0]
-            v0 += (1 - fx) * (1 - fy) * fz * table[i, j, m + 1, 0]
-            v0 += (1 - fx) * fy * (1 - fz) * table[i, j + 1, m, 0]
-            v0 += (1 - fx) * fy * fz * table[i, j + 1, m + 1, 0]
-            v0 += fx * (1 - fy) * (1 - fz) * table[i + 1, j, m, 0]
-            v0 += fx * (1 - fy) * fz * table[i + 1, j, m + 1, 0]
-            v0 += fx * fy * (1 - fz) * table[i + 1, j + 1, m, 0]
-            v0 += fx * fy * fz * table[i + 1, j + 1, m + 1, 0]
-            ox, oy, oz = px - qx, py - qy, pz - qz
-            off2 = ox * ox + oy * oy + oz * oz
-            if off2 > 0.0:
-                b = max(v0, 0.0)
-                v0 = np.sqrt(off2 + b * b)
-            distance[k] = v0
+            distance[k] = grid_sample(table, origin, inv_h, hx, hy, hz, points[k, 0], points[k, 1], points[k, 2],
+                                      False)[0]
 
     @numba.njit(nogil=True, cache=True)
     def _placed_kernel(table, origin, resolution, R, t, points, lo, hi, least, inside):  # pragma: no cover - compiled
         # For poses lo:hi, the points placed at R[k] p + t[k]: their least distance and how many lie inside
         # (distance < 0). _distance_kernel's arithmetic, point for point.
-        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
-        inv_h = 1.0 / resolution
-        hx = origin[0] + resolution * (nx - 1)
-        hy = origin[1] + resolution * (ny - 1)
-        hz = origin[2] + resolution * (nz - 1)
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
         for k in range(lo, hi):
             Rk, tk = R[k], t[k]
             low = np.inf
             count = 0
             for j in range(points.shape[0]):
                 a, b, c = points[j, 0], points[j, 1], points[j, 2]
-                px = Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0]
-                py = Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1]
-                pz = Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2]
-                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
-                v0 = 0.0
-                v0 += (1 - fx) * (1 - fy) * (1 - fz) * table[i, jj, m, 0]
-                v0 += (1 - fx) * (1 - fy) * fz * table[i, jj, m + 1, 0]
-                v0 += (1 - fx) * fy * (1 - fz) * table[i, jj + 1, m, 0]
-                v0 += (1 - fx) * fy * fz * table[i, jj + 1, m + 1, 0]
-                v0 += fx * (1 - fy) * (1 - fz) * table[i + 1, jj, m, 0]
-                v0 += fx * (1 - fy) * fz * table[i + 1, jj, m + 1, 0]
-                v0 += fx * fy * (1 - fz) * table[i + 1, jj + 1, m, 0]
-                v0 += fx * fy * fz * table[i + 1, jj + 1, m + 1, 0]
-                ox, oy, oz = px - qx, py - qy, pz - qz
-                off2 = ox * ox + oy * oy + oz * oz
-                if off2 > 0.0:
-                    bb = max(v0, 0.0)
-                    v0 = np.sqrt(off2 + bb * bb)
+                v0 = grid_sample(table, origin, inv_h, hx, hy, hz, Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0],
+                                 Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1],
+                                 Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2], False)[0]
                 if v0 < low:
                     low = v0
                 if v0 < 0.0:
@@ -315,17 +276,21 @@ def placed_distance_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarra
         distance = signed_distance(sdf, placed.reshape(-1, 3)).reshape(n, -1)
         return distance.min(axis=1), np.count_nonzero(distance < 0, axis=1)
     least, inside = np.empty(n), np.empty(n, dtype=np.int64)
-    workers = WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1
-    bounds = np.linspace(0, n, workers + 1).astype(int)
-    args = (sdf.table, sdf.origin, sdf.resolution, R, t, points)
-    if workers == 1:
-        _placed_kernel(*args, 0, n, least, inside)
-    else:
-        jobs = [thread_pool().submit(_placed_kernel, *args, int(a), int(b), least, inside)
-                for a, b in zip(bounds[:-1], bounds[1:])]
-        for job in jobs:
-            job.result()
+    run_split(_placed_kernel, (sdf.table, sdf.origin, sdf.resolution, R, t, points), n, (least, inside),
+              WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
+
+
+def run_split(kernel, args: tuple, n: int, out: tuple, workers: int) -> None:
+    """``kernel(*args, lo, hi, *out)`` over ``0:n``, split into ``workers`` slices run on the thread pool (a
+    serial GIL-free kernel that writes its slice of ``out``)."""
+    if workers <= 1:
+        kernel(*args, 0, n, *out)
+        return
+    bounds = np.linspace(0, n, workers + 1).astype(int)
+    jobs = [thread_pool().submit(kernel, *args, int(lo), int(hi), *out) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    for job in jobs:
+        job.result()
 
 
 def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
