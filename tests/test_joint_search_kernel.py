@@ -77,3 +77,15 @@ def test_a_shortlist_as_long_as_the_samples_keeps_every_sample(recorded):
     compiled = PokeProfile(objects, observations, config)
     reference = PokeProfile(objects, observations, config, compiled=False)
     np.testing.assert_allclose(compiled.cost(few), reference.cost(few), rtol=1e-9)
+
+
+def test_the_kernels_quickselect_is_the_sorted_kth_value_ties_included():
+    rng = np.random.default_rng(11)
+    scratch = np.empty(1000)
+    for trial in range(500):
+        n = int(rng.integers(1, 1000))
+        values = rng.random(n)
+        if trial % 3 == 0:
+            values = np.round(values * 5)  # many ties
+        k = int(rng.integers(0, n))
+        assert profile_kernel._kth_smallest(values, k, scratch) == np.sort(values)[k]

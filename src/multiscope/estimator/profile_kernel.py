@@ -35,19 +35,19 @@ if HAVE_NUMBA:
 
     from multiscope.models.sdf import grid_box, grid_sample
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
     def _grid(table, origin, inv_h, h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
         """The grid SDF's distance (and unit gradient) at one point (:func:`multiscope.models.sdf.grid_sample`)."""
         return grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, want_gradient)
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
     def _affine(M, v, x0, x1, x2):  # pragma: no cover - compiled
         """``M x + v`` for a 3 x 3 ``M`` (scalars: numba's ``@`` calls BLAS, far slower at this size)."""
         return (M[0, 0] * x0 + M[0, 1] * x1 + M[0, 2] * x2 + v[0],
                 M[1, 0] * x0 + M[1, 1] * x1 + M[1, 2] * x2 + v[1],
                 M[2, 0] * x0 + M[2, 1] * x1 + M[2, 2] * x2 + v[2])
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
     def _solve_spd3(H, g):  # pragma: no cover - compiled
         """``H^-1 g`` for a symmetric positive definite 3 x 3 ``H`` (Cholesky, by hand for the same reason)."""
         l00 = np.sqrt(H[0, 0])
@@ -64,7 +64,37 @@ if HAVE_NUMBA:
         x0 = (y0 - l10 * x1 - l20 * x2) / l00
         return x0, x1, x2
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
+    def _kth_smallest(values, k, scratch):  # pragma: no cover - compiled
+        """The ``k``-th smallest of ``values`` (0-based), by quickselect on ``scratch`` (a copy). Written here:
+        numba's ``np.partition`` gives the same value but takes seconds to compile, on every fresh install."""
+        n = values.shape[0]
+        for i in range(n):
+            scratch[i] = values[i]
+        lo, hi = 0, n - 1
+        while lo < hi:
+            mid = (lo + hi) // 2
+            a, b, c = scratch[lo], scratch[mid], scratch[hi]
+            pivot = max(min(a, b), min(max(a, b), c))  # the median of three
+            i, j = lo, hi
+            while i <= j:
+                while scratch[i] < pivot:
+                    i += 1
+                while scratch[j] > pivot:
+                    j -= 1
+                if i <= j:
+                    scratch[i], scratch[j] = scratch[j], scratch[i]
+                    i += 1
+                    j -= 1
+            if k <= j:
+                hi = j
+            elif k >= i:
+                lo = i
+            else:
+                return scratch[k]
+        return scratch[k]
+
+    @numba.njit(nogil=True, cache=True)
     def _smallest(values, count, out):  # pragma: no cover - compiled
         """The indices of the ``count`` smallest of ``values`` into ``out`` (a partial selection sort:
         ``count`` is a handful here)."""
@@ -86,6 +116,7 @@ if HAVE_NUMBA:
         :func:`poke_contacts`)."""
         P = samples.shape[0]
         line_cost = np.empty(P)
+        scratch = np.empty(P)
         near = np.empty(n_line, dtype=np.int64)
         score = np.empty(n_line)
         best = np.empty(n_contact, dtype=np.int64)
@@ -120,7 +151,7 @@ if HAVE_NUMBA:
                     s += v * v
                 line_cost[p] = s
             if n_line < P:
-                threshold = np.partition(line_cost, n_line - 1)[n_line - 1]
+                threshold = _kth_smallest(line_cost, n_line - 1, scratch)
                 filled = 0
                 for p in range(P):  # those below the n_line-th, then those at it, in sample order
                     if line_cost[p] < threshold:

@@ -85,13 +85,13 @@ try:  # numba is a dependency; the fallback keeps the package importable without
         m = min(int(gz), nz - 2)
         return qx, qy, qz, i, j, m, gx - i, gy - j, gz - m
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
     def grid_box(table, origin, resolution):  # pragma: no cover - compiled
         """``1 / resolution`` and the grid box's far corner (x, y, z), as :func:`grid_sample` takes them."""
         return (1.0 / resolution, origin[0] + resolution * (table.shape[0] - 1),
                 origin[1] + resolution * (table.shape[1] - 1), origin[2] + resolution * (table.shape[2] - 1))
 
-    @numba.njit(nogil=True, cache=True, inline="always")
+    @numba.njit(nogil=True, cache=True)
     def grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
         """The trilinear distance at one point (with ``want_gradient``, also the unit gradient), with the
         outside-the-grid bound: :func:`query_grid`'s arithmetic, corner by corner in the same order (so the
