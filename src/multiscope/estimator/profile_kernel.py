@@ -36,11 +36,6 @@ if HAVE_NUMBA:
     from multiscope.models.sdf import grid_box, grid_sample
 
     @numba.njit(nogil=True, cache=True)
-    def _grid(table, origin, inv_h, h, hx, hy, hz, px, py, pz, want_gradient):  # pragma: no cover - compiled
-        """The grid SDF's distance (and unit gradient) at one point (:func:`multiscope.models.sdf.grid_sample`)."""
-        return grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, want_gradient)
-
-    @numba.njit(nogil=True, cache=True)
     def _affine(M, v, x0, x1, x2):  # pragma: no cover - compiled
         """``M x + v`` for a 3 x 3 ``M`` (scalars: numba's ``@`` calls BLAS, far slower at this size)."""
         return (M[0, 0] * x0 + M[0, 1] * x1 + M[0, 2] * x2 + v[0],
@@ -171,7 +166,7 @@ if HAVE_NUMBA:
                 p = near[j]
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
                 x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
-                dist = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
+                dist = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
                 score[j] = line_cost[p] + (dist / sigma_s) ** 2
             _smallest(score, n_contact, best)
             for j in range(n_contact):
@@ -179,7 +174,7 @@ if HAVE_NUMBA:
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
                 n0, n1, n2 = _affine(Ak, zero, normals[p, 0], normals[p, 1], normals[p, 2])
                 x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
-                dist, g0, g1, g2 = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2],
+                dist, g0, g1, g2 = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2],
                                          x0, x1, x2, True)
                 for i in range(3):  # the tool's gradient in W: C^T grad_O
                     J[4, i] = (Ck[0, i] * g0 + Ck[1, i] * g1 + Ck[2, i] * g2) / sigma_s
@@ -209,9 +204,9 @@ if HAVE_NUMBA:
                 total *= 0.5
                 xt = _affine(Ck, ck, slid[j, 0], slid[j, 1], slid[j, 2])
                 xp = _affine(Dk, dk, slid[j, 0], slid[j, 1], slid[j, 2])
-                dt = _grid(tool_table, tool_origin, inv_t, tool_h, t_hi[0], t_hi[1], t_hi[2],
+                dt = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2],
                            xt[0], xt[1], xt[2], False)[0]
-                dp = _grid(probe_table, probe_origin, inv_p, probe_h, p_hi[0], p_hi[1], p_hi[2],
+                dp = grid_sample(probe_table, probe_origin, inv_p, p_hi[0], p_hi[1], p_hi[2],
                            xp[0], xp[1], xp[2], False)[0]
                 cost[j] = total + 0.5 * (dt / sigma_s) ** 2 + 0.5 * (dp / sigma_s) ** 2
                 tool_O[j, 0], tool_O[j, 1], tool_O[j, 2] = xt
@@ -234,7 +229,7 @@ if HAVE_NUMBA:
             total = 0.0
             for j in range(points.shape[0]):
                 x0, x1, x2 = _affine(G[k], g[k], points[j, 0], points[j, 1], points[j, 2])
-                depth = -_grid(table, origin, inv_h, h, hx, hy, hz, x0, x1, x2, False)[0]
+                depth = -grid_sample(table, origin, inv_h, hx, hy, hz, x0, x1, x2, False)[0]
                 if depth > tolerance:
                     total += depth - tolerance
             out[k] += total / tolerance
