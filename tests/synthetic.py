@@ -13,6 +13,11 @@ class BoxSDF:
         self.c = (np.asarray(lo, float) + np.asarray(hi, float)) / 2
         self.half = (np.asarray(hi, float) - np.asarray(lo, float)) / 2
 
+    def distance(self, p):
+        """The signed distance alone (what a grasp check asks of many placed points; no gradient made)."""
+        q = np.abs(np.asarray(p, float) - self.c) - self.half
+        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+
     def __call__(self, p):
         d = np.asarray(p, float) - self.c
         q = np.abs(d) - self.half
@@ -114,3 +119,16 @@ def box_objects(config, half_widths=(0.01, 0.01, float(np.deg2rad(10.0)))):
     objects = {"tool": object_setup(tool, tool.grasp_width, config, prior),
                "probe": object_setup(probe, probe.grasp_width, config, prior)}
     return tool, probe, objects
+
+
+def any_grasp(model):
+    """A grasp rule that takes every pose: ``GraspRule(tolerance=inf, min_pad_coverage=0)`` without asking the
+    SDF at the hand's points (whose answer could not change the verdict)."""
+    from multiscope.robot.hand import GraspRule, GraspVerdict
+
+    class AnyGrasp(GraspRule):
+        def verdict(self, poses):
+            n = len(np.atleast_2d(poses))
+            return GraspVerdict(np.ones(n, dtype=bool), np.ones(n), np.zeros(n))
+
+    return AnyGrasp(model.sdf, model.grasp_width, tolerance=np.inf, min_pad_coverage=0.0)

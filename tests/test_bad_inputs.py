@@ -456,7 +456,7 @@ def test_inspect_says_ready_for_a_good_episode(episode_dir, capsys):
 
 def test_result_says_when_the_data_fit_no_pose(episode_dir, episode_data, tmp_path, capsys):
     good = tmp_path / "good.json"
-    code, out, err = run(capsys, "estimate", episode_dir / "episode.json", "--out", good)
+    code, out, err = run(capsys, "estimate", episode_dir / "episode.json", "--out", good, "--particles", "16")
     assert code == 0 and err == ""
     fit = json.loads(good.read_text())["fit"]
     assert fit["fits"] is True and fit["actions"] == 2 and fit["score_per_action"] < fit["limit_per_action"] == 20.0
@@ -472,7 +472,7 @@ def test_result_says_when_the_data_fit_no_pose(episode_dir, episode_data, tmp_pa
             action["wrench"][arm] = wrench.tolist()
     path = write_episode(tmp_path / "random.json", episode_data)
     bad = tmp_path / "bad.json"
-    code, out, err = run(capsys, "estimate", path, "--out", bad)
+    code, out, err = run(capsys, "estimate", path, "--out", bad, "--particles", "16")
     assert code == 0
     assert err.count("\n") == 1 and err.startswith("multiscope estimate: warning: the data fit no pose well"), err
     record = json.loads(bad.read_text())

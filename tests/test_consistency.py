@@ -107,8 +107,7 @@ def test_the_estimators_belief_is_widened_when_its_pokes_fail_the_test_and_kept_
     from multiscope.estimator.geometry import ObjectGeometry
     from multiscope.estimator.multiscope import MultiScope, ObjectSetup
     from multiscope.prior import DEFAULT_PRIOR
-    from multiscope.robot.hand import GraspRule
-    from synthetic import box_model, probe_model, synthetic_observations
+    from synthetic import any_grasp, box_model, probe_model, synthetic_observations
 
     tool = box_model(lo=(-0.01, -0.004, -0.01), hi=(0.012, 0.004, 0.12))
     probe = probe_model()
@@ -116,8 +115,7 @@ def test_the_estimators_belief_is_widened_when_its_pokes_fail_the_test_and_kept_
     contacts = [((0.012, 0.0, 0.08), (1, 0, 0)), ((0.0, 0.004, 0.05), (0, 1, 0)), ((0.003, 0.0, 0.12), (0, 0, 1)),
                 ((-0.01, 0.0, 0.10), (-1, 0, 0)), ((0.005, -0.004, 0.03), (0, -1, 0))]
     clean, _ = synthetic_observations(tool, probe, truth["tool"], truth["probe"], contacts, seed=0)
-    anything = {arm: GraspRule(m.sdf, m.grasp_width, tolerance=np.inf, min_pad_coverage=0.0)
-                for arm, m in (("tool", tool), ("probe", probe))}
+    anything = {arm: any_grasp(m) for arm, m in (("tool", tool), ("probe", probe))}
 
     def final(observations, alpha):
         config = EstimatorConfig(seed=0, n_opp=16, scope_steps=4, joint_search=False, refine_modes=1,

@@ -12,7 +12,8 @@ def test_estimate_runs_with_pybullet_blocked(tmp_path):
     pytest.importorskip("pybullet")
     from multiscope.cli import main
 
-    assert main(["simulate", "--tool", "pawl", "--seed", "2", "--random-offset", "--out", str(tmp_path)]) == 0
+    assert main(["simulate", "--tool", "pawl", "--seed", "2", "--random-offset", "--aim", "truth",
+                 "--out", str(tmp_path)]) == 0
     (tmp_path / "truth.json").unlink()  # the estimator must not need it either
     script = textwrap.dedent(f"""
         import importlib.abc, json, sys

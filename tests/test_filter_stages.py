@@ -14,9 +14,8 @@ from multiscope.estimator.multiscope import (FilterState, MultiScope, ObjectSetu
                                              consistency_check)
 from multiscope.estimator.resampling import elite_resample, systematic_resample, weights_from_scores
 from multiscope.prior import DEFAULT_PRIOR
-from multiscope.robot.hand import GraspRule
 from multiscope.transforms import pose2d_to_matrix, transform_points
-from synthetic import box_model, probe_model, synthetic_observations
+from synthetic import any_grasp, box_model, probe_model, synthetic_observations
 
 CONFIG = EstimatorConfig(seed=7, n_opp=8, n_opp_search=20, n_pairs_scored=30, scope_steps=2, refine=False)
 TRUTH = {"tool": np.array([0.006, -0.004, 0.08]), "probe": np.array([-0.002, 0.003, -0.05])}
@@ -29,7 +28,7 @@ def setup():
     probe = probe_model()
     observations, _ = synthetic_observations(tool, probe, TRUTH["tool"], TRUTH["probe"], CONTACTS, seed=1)
     objects = {arm: ObjectSetup(ObjectGeometry.from_model(m, CONFIG.clp_motion_radius), DEFAULT_PRIOR[arm],
-                                GraspRule(m.sdf, m.grasp_width, tolerance=np.inf, min_pad_coverage=0.0))
+                                any_grasp(m))
                for arm, m in (("tool", tool), ("probe", probe))}
     return objects, observations[0]
 

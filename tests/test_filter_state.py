@@ -15,8 +15,7 @@ from multiscope.estimator.observations import CONTACT_SIGMAS, contact_problem, o
 from multiscope.estimator.posterior import Posterior
 from multiscope.prior import DEFAULT_PRIOR
 from multiscope.robot.config import load_robot_config
-from multiscope.robot.hand import GraspRule
-from synthetic import box_model, probe_model, synthetic_observations
+from synthetic import any_grasp, box_model, probe_model, synthetic_observations
 
 CONTACTS = [((0.012, 0.0, 0.08), (1, 0, 0)), ((-0.01, 0.0, 0.10), (-1, 0, 0)), ((0.003, 0.0, 0.12), (0, 0, 1))]
 CONFIG = EstimatorConfig(seed=5, n_opp=12, n_opp_search=24, n_pairs_scored=48, scope_steps=3, refine_modes=1,
@@ -29,8 +28,7 @@ def setup():
     probe = probe_model()
     truth = {"tool": np.array([0.006, -0.004, 0.08]), "probe": np.array([-0.002, 0.003, -0.05])}
     observations, _ = synthetic_observations(tool, probe, truth["tool"], truth["probe"], CONTACTS, seed=1)
-    anything = {arm: GraspRule(m.sdf, m.grasp_width, tolerance=np.inf, min_pad_coverage=0.0)
-                for arm, m in (("tool", tool), ("probe", probe))}
+    anything = {arm: any_grasp(m) for arm, m in (("tool", tool), ("probe", probe))}
     objects = {arm: ObjectSetup(ObjectGeometry.from_model(m, CONFIG.clp_motion_radius), DEFAULT_PRIOR[arm], anything[arm])
                for arm, m in (("tool", tool), ("probe", probe))}
     return objects, observations

@@ -56,8 +56,11 @@ def test_each_pokes_slid_contacts_and_their_costs_match_numpys(recorded):
             np.testing.assert_allclose(contact_O[arm][rows, order], want_O[arm][rows, want_order], rtol=0, atol=1e-10)
 
 
-def test_the_profile_cost_and_the_penetration_match_numpys(recorded):
+@pytest.mark.parametrize("threads", [1, 2])  # the suite runs on one thread a process; a user's default splits
+def test_the_profile_cost_and_the_penetration_match_numpys(recorded, threads, monkeypatch):
+    monkeypatch.setattr("multiscope.models.sdf.WORKERS", threads)
     objects, observations, config, poses = recorded
+    assert len(poses["tool"]) >= 2 * 64  # enough candidates to split
     compiled = PokeProfile(objects, observations, config)
     reference = PokeProfile(objects, observations, config, compiled=False)
     penetration, want_penetration = compiled.penetration(poses), reference.penetration(poses)

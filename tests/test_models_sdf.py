@@ -120,8 +120,9 @@ def test_concurrent_queries_from_threads_agree():
 
 
 @pytest.mark.parametrize("n", [5000, 250_000])  # serial, and split over the thread pool
-def test_distance_alone_is_the_query_distance_to_the_bit(n):
+def test_distance_alone_is_the_query_distance_to_the_bit(n, monkeypatch):
     """GridSDF.distance (no gradient) is query_grid's distance exactly, inside, on and outside the grid."""
+    monkeypatch.setattr("multiscope.models.sdf.WORKERS", 2)  # the suite's processes run on one thread each
     sdf = load_model("wrench").sdf
     rng = np.random.default_rng(3)
     lo, hi = sdf.box_min - 0.02, sdf.box_max + 0.02  # some points beyond the grid's box
@@ -131,11 +132,13 @@ def test_distance_alone_is_the_query_distance_to_the_bit(n):
 
 
 @pytest.mark.parametrize("n", [3, 400])  # one thread, and split over threads
-def test_placed_summary_matches_the_placed_points_distances(n):
+def test_placed_summary_matches_the_placed_points_distances(n, monkeypatch):
     """The grasp check's compiled query (least distance and inside count of a point set at many placements)
     against the same points placed in numpy and queried one by one, on the wrench; and the fallback path
     (an SDF that is not a grid) gives the same."""
     from multiscope.models.sdf import placed_distance_summary
+
+    monkeypatch.setattr("multiscope.models.sdf.WORKERS", 2)  # the suite's processes run on one thread each
     from multiscope.transforms import rot_y
 
     model = load_model("wrench")
@@ -158,3 +161,18 @@ def test_placed_summary_matches_the_placed_points_distances(n):
     least_np, inside_np = placed_distance_summary(NotAGrid(), R, t, points)
     np.testing.assert_allclose(least_np, least, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(inside_np, inside)
+
+
+def test_multiscope_threads_sets_the_split_and_a_bad_value_is_warned_about(monkeypatch):
+    import os
+
+    from multiscope.threads import threads_from_environment
+
+    monkeypatch.setenv("MULTISCOPE_THREADS", "3")
+    assert threads_from_environment() == 3
+    monkeypatch.delenv("MULTISCOPE_THREADS")
+    assert threads_from_environment(default_cap=4) == max(1, min(4, os.cpu_count() or 1))
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("MULTISCOPE_THREADS", bad)
+        with pytest.warns(UserWarning, match=f"MULTISCOPE_THREADS='{bad}'"):
+            assert threads_from_environment(default_cap=1) == 1

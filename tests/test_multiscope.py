@@ -8,8 +8,7 @@ from multiscope.estimator.geometry import ObjectGeometry
 from multiscope.estimator.multiscope import MultiScope, ObjectSetup
 from multiscope.experiments.evaluate import pose_errors
 from multiscope.prior import DEFAULT_PRIOR
-from multiscope.robot.hand import GraspRule
-from synthetic import box_model, probe_model, synthetic_observations
+from synthetic import any_grasp, box_model, probe_model, synthetic_observations
 
 PROBE_TIP = probe_model().tip  # the centre of the bar's flat end (O)
 
@@ -24,8 +23,7 @@ def _run(seed, n_actions, config):
     truth = {"tool": DEFAULT_PRIOR["tool"].sample(rng), "probe": DEFAULT_PRIOR["probe"].sample(rng)}
     obs, _ = synthetic_observations(tool, probe, truth["tool"], truth["probe"], CONTACTS[:n_actions], seed=seed)
     # The synthetic box and probe are not held by a Panda hand: every pose in the prior is a grasp.
-    anything = {arm: GraspRule(m.sdf, m.grasp_width, tolerance=np.inf, min_pad_coverage=0.0)
-                for arm, m in (("tool", tool), ("probe", probe))}
+    anything = {arm: any_grasp(m) for arm, m in (("tool", tool), ("probe", probe))}
     setups = {arm: ObjectSetup(ObjectGeometry.from_model(m, config.clp_motion_radius), DEFAULT_PRIOR[arm], anything[arm])
               for arm, m in (("tool", tool), ("probe", probe))}
     estimator = MultiScope(setups, config)

@@ -23,6 +23,7 @@ from multiscope.errors import ConfigError
 
 def cmd_simulate(args) -> int:
     from multiscope.episode import save_episode, save_truth
+    from multiscope.planning.targets import has_named_targets, named_targets
 
     try:
         from multiscope.experiments.simulated import simulate_episode
@@ -50,6 +51,12 @@ def cmd_simulate(args) -> int:
         raise ConfigError(f"--picture-action {args.picture_action}: the episode will have {args.actions} actions")
     models = load_objects({"tool": args.tool, "probe": args.probe}, args)
     tool, probe = models["tool"], models["probe"]
+    if args.picture and args.actions == "named" and has_named_targets(tool):
+        # Checked before the simulation: the named pokes are known now (a skipped one is checked after).
+        n_named = len(named_targets(tool))
+        if args.picture_action > n_named:
+            raise ConfigError(f"--picture-action {args.picture_action}: the episode has {n_named} actions "
+                              f"(choose from 1..{n_named}); nothing was written")
     # With --aim estimate the estimator runs after each poke and the next is aimed from its estimate.
     episode, truth = simulate_episode(
         tool, probe,

@@ -51,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from multiscope.threads import threads_from_environment
+
 __all__ = [
     "ContactSolution",
     "friction_cone_generators",
@@ -518,7 +520,7 @@ def solve_contact_wrench(
         chunk_size: the least number of problems per numba thread, and the
             problems per chunk of the numpy reference (which bounds its
             memory). Results do not depend on it.
-        workers: numba threads; ``None``: one per CPU. The numpy reference
+        workers: numba threads; ``None``: one per CPU (``MULTISCOPE_THREADS`` caps it). The numpy reference
             runs on one thread. Results do not depend on it.
         backend: ``"numba"`` (the fast path: a compiled per-problem kernel,
             serial and GIL-free, run on ``workers`` Python threads, so fork-
@@ -593,7 +595,7 @@ def _solve_numba(kernel, pts, gens, gamma, W, chunk_size, workers, alpha, force,
         np.ascontiguousarray(np.eye(6)[None] if W is None else W.reshape(-1, 6, 6)),
     )
     outs = (alpha, force, wrench, loss)
-    n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n_workers = threads_from_environment(os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n_workers = max(1, min(n_workers, N // chunk_size))
     if n_workers == 1:
         kernel(*args, 0, N, *outs)

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from multiscope.models.sdf import HAVE_NUMBA, WORKERS, GridSDF, run_split
+from multiscope.models import sdf as _sdf
+from multiscope.models.sdf import HAVE_NUMBA, GridSDF, run_split
 
 #: Candidates per thread below which one thread does it all.
 _MIN_PER_THREAD = 64
@@ -272,7 +273,7 @@ def poke_contacts(samples, normals, A, a, C, c, D, d, B, offset, *, sigma_s: flo
 
 def _split(kernel, args, K, out):
     """Run ``kernel(*args, lo, hi, *out)`` over the candidates ``0:K``, split over a thread per core."""
-    run_split(kernel, args, K, out, max(1, min(WORKERS, K // _MIN_PER_THREAD)))
+    run_split(kernel, args, K, out, max(1, min(_sdf.WORKERS, K // _MIN_PER_THREAD)))
 
 
 def add_penetration(out, points, G, g, *, tolerance: float, tool_sdf: GridSDF) -> None:

@@ -39,6 +39,7 @@ import numpy as np
 import trimesh
 
 from multiscope.errors import MeshError
+from multiscope.threads import threads_from_environment
 
 DEFAULT_RESOLUTION = 1.0e-3  # m
 DEFAULT_PADDING = 1.0e-2  # m
@@ -245,7 +246,7 @@ def signed_distance(sdf, points_O: np.ndarray) -> np.ndarray:
 # Large queries are split over threads, each running the serial GIL-free kernel.
 # (Not numba's parallel=True: its default workqueue threading layer aborts when
 # two Python threads call a parallel kernel at once, and the estimator may.)
-WORKERS = max(1, min(4, os.cpu_count() or 1))
+WORKERS = threads_from_environment()
 _CHUNK_MIN = 100_000
 _PLACED_CHUNK_MIN = 20_000  # points, summed over placements
 _pool: tuple[int, ThreadPoolExecutor] | None = None
