@@ -21,6 +21,7 @@ import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.estimator import losses as L
+from multiscope.models.sdf import signed_distance
 from multiscope.transforms import pose2d_to_matrix, rot_y
 
 
@@ -203,7 +204,7 @@ class LineModel:
             c_E = np.einsum("nij,nj->ni", self.E_R_W[arm][poke], points_W - self.E_t_W[arm][poke])
             c_O = (c_E - np.array([x_a, 0.0, z_a])) @ R_T.T
             sdf = self.objects[arm].geometry.sdf
-            distance = sdf(c_O)[0]  # the compiled grid query: many points at once
+            distance = signed_distance(sdf, c_O)  # the compiled grid query, no gradient: many points at once
             delta = points_W - self.line_point[arm][poke]
             out[:, 2 * k:2 * k + 2] = (np.einsum("nkj,nj->nk", self.line_basis[arm][poke], delta)
                                        / self.line_sigma[arm][poke][:, None])
