@@ -22,6 +22,7 @@ FIELDS = [f.name for f in dataclasses.fields(EstimatorConfig)]
 SHIPPED = {
     "cloud_memory.yaml": {"memory_mode": "cloud"},
     "friction_prior.yaml": {"friction_angle_sigma_deg": 6.0},
+    "line_shortlist_96.yaml": {"joint_search_line_shortlist": 96},
     "mu_0.4.yaml": {"mu": 0.4},
     "no_joint_search.yaml": {"joint_search": False},
     "no_prior_starts.yaml": {"refine_prior_starts": 0},
@@ -69,12 +70,15 @@ def test_to_dict_is_unchanged_by_the_sections():
     # The digest of the defaults' record at the commit before the sections: the reproduce runner keys
     # resumable records on it, so the sections must not change a key, a value or the order.
     # The keys the fit test and the misses' evidence added since (filter_belief, consistency_alpha, free_space*)
-    # change the digest, as they change what a trial gives; without them it is the old one.
+    # change the digest, as they change what a trial gives, and so does a default changed since
+    # (joint_search_line_shortlist 96 -> 400); without them it is the old one.
     record = EstimatorConfig().to_dict()
     assert list(record) == FIELDS and record["n_opp"] == 60 and record["losses"]["memory"] is True
     added = {"filter_belief": "refined", "consistency_alpha": 0.01, "free_space": True, "free_space_tolerance": 0.0005,
              "free_space_sigma": 0.0005, "free_space_step": 0.002}
     assert {k: record.pop(k) for k in added} == added
+    assert record["joint_search_line_shortlist"] == 400
+    record["joint_search_line_shortlist"] = 96
     assert hashlib.sha1(json.dumps(record).encode()).hexdigest() == "88cb55905e24ac9ae9251f91928f935238556f4a"
 
 

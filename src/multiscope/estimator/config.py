@@ -346,8 +346,10 @@ class EstimatorConfig:
         "ratio of e).")
     joint_search_sample_spacing: _number(ge=0.0005, le=0.02) = _key(
         0.003, "search", "m", "Spacing of the probe's surface samples tried as contacts.")
+    # 400 of the probe's ~1000 thinned samples, not 96: the probe pushes along its own axis, so many samples lie near
+    # both lines, and under 8 % noise the 96 nearest left the true contact out (docs/results/line-shortlist).
     joint_search_line_shortlist: _integer(ge=1, le=10000) = _key(
-        96, "search", "—", "Samples nearest both lines of action kept, per poke and pair.")
+        400, "search", "—", "Samples nearest both lines of action kept, per poke and pair.")
     joint_search_penetration_weight: NonNegative = _key(
         2.0, "search", "cost per point",
         "Cost of each probe point inside the tool, per penetration tolerance of depth.")
