@@ -39,8 +39,10 @@ def _fresh_result():
     case = unchanged["cases"][OLD["estimate"]["case"]]
     episode = episode_from_dict(case["episode"])
     models = {"tool": load_model("wrench"), "probe": load_model("probe")}
-    # The fit test (estimator/consistency.py) came after these were recorded: off, the estimates are the old ones.
-    config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, free_space=False, **unchanged["config"])
+    # The fit test (estimator/consistency.py), the misses' evidence and the line shortlist's 400 came after these
+    # were recorded: with the old settings, the records are the old ones.
+    config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, free_space=False, joint_search_line_shortlist=96,
+                             **unchanged["config"])
     estimates, driver = estimate_episode(episode, models, config)
     return EstimateResult.from_estimates(estimates, config, tolerance=Tolerance(*OLD["estimate"]["tolerance"]),
                                          robot=episode.robot_config(), skipped=driver.skipped,
@@ -133,7 +135,8 @@ def test_a_trial_record_reads_back_exactly_and_a_fresh_one_is_the_old_json():
     assert json.dumps(record.to_dict(), indent=1) == json.dumps(old, indent=1)
     assert TrialRecord.from_dict(record.to_dict(), "again") == record
     fresh = run_trial(TrialSpec(**OLD["trial"]["spec"]),
-                      EstimatorConfig(seed=0, consistency_alpha=0.0, free_space=False, **OLD["trial"]["config"]))
+                      EstimatorConfig(seed=0, consistency_alpha=0.0, free_space=False, joint_search_line_shortlist=96,
+                                      **OLD["trial"]["config"]))
     typed = TrialRecord.from_dict(fresh, "fresh")
     assert typed.to_dict() == fresh and TrialRecord.from_dict(typed.to_dict(), "fresh") == typed
     if fingerprint() != OLD["fingerprint"]:
