@@ -11,7 +11,8 @@ machine falls on both alike. Prints, per variant, the median and the largest sec
 update (``MultiScope.update``, the record's per-step ``runtime_s``) over every update of
 the N trials, the mean trial estimation time and its stages, the ratio baseline / new, the peak resident
 memory of each worker, and whether the two variants' records are identical (runtime keys
-dropped).
+dropped); when they are not, how many numbers differ and by how much at most (relative), and any
+difference that is not a number's value.
 """
 
 from __future__ import annotations
@@ -36,6 +37,26 @@ def _strip(value):
     if isinstance(value, list):
         return [_strip(v) for v in value]
     return value
+
+
+def _differences(a, b, path: str = ""):
+    """Yield ``(path, relative difference)`` for each number that differs, and ``(path, None)`` where the two
+    records differ in anything but a number's value (a key, a length, a string)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            yield path, None
+        for key in a.keys() & b.keys():
+            yield from _differences(a[key], b[key], f"{path}/{key}")
+    elif isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            yield path, None
+        for i, (x, y) in enumerate(zip(a, b)):
+            yield from _differences(x, y, f"{path}[{i}]")
+    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        if a != b and not (a != a and b != b):  # NaN equals NaN here
+            yield path, abs(a - b) / max(abs(a), abs(b))
+    elif a != b:
+        yield path, None
 
 
 def worker() -> None:
@@ -85,6 +106,11 @@ def _ask(proc: subprocess.Popen, job: dict) -> dict:
     return json.loads(proc.stdout.readline())
 
 
+def _final_cm(result: dict, arm: str) -> str:
+    """The trial's final translation error of ``arm`` (cm), as printed."""
+    return f"{result['record']['final'][arm]['trans_err_cm']:.3f}"
+
+
 def _median(values: list[float]) -> float:
     ordered = sorted(values)
     mid = len(ordered) // 2
@@ -110,8 +136,9 @@ def main() -> None:
             order = list(variants) if seed % 2 == 0 else list(variants)[::-1]
             for name in order:
                 results[name].append(_ask(variants[name], {"seed": seed, "noise": args.noise}))
-            print(f"  seed {seed}: " + ", ".join(f"{name} {results[name][-1]['estimate_s']:.2f} s" for name in variants),
-                  flush=True)
+            print(f"  seed {seed}: " + ", ".join(
+                f"{name} {results[name][-1]['estimate_s']:.2f} s (tool {_final_cm(results[name][-1], 'tool')}, "
+                f"probe {_final_cm(results[name][-1], 'probe')} cm)" for name in variants), flush=True)
         for proc in variants.values():
             proc.stdin.close()
             proc.wait()
@@ -130,6 +157,12 @@ def main() -> None:
           f"trial {base[2] / new[2]:.2f}x")
     same = all(a["record"] == b["record"] for a, b in zip(results["new"], results["baseline"]))
     print(f"  records identical to the bit (runtime keys dropped): {'yes' if same else 'NO'}")
+    if not same:
+        found = [d for a, b in zip(results["new"], results["baseline"]) for d in _differences(a["record"], b["record"])]
+        other = [path for path, rel in found if rel is None]
+        numbers = [rel for _, rel in found if rel is not None]
+        print(f"  {len(numbers)} numbers differ, by at most {max(numbers, default=0.0):.1e} relative; "
+              f"{len(other)} other differences" + (f" (first: {other[0]})" if other else ""))
 
 
 if __name__ == "__main__":

@@ -123,6 +123,27 @@ def test_generators_are_unit_edges_at_the_friction_angle_in_cyclic_order():
     np.testing.assert_allclose(D.mean(axis=1), n / np.sqrt(1 + mu**2), atol=1e-14)
 
 
+@pytest.mark.parametrize("per_contact", [False, True])
+def test_compiled_generators_match_the_numpy_reference(per_contact):
+    """The compiled edges (the path CPFGrasp takes) against the plainly vectorised reference, both mu forms."""
+    from multiscope.estimator.cone_qp import _generators_kernel, _generators_reference
+
+    assert _generators_kernel() is not None  # numba is a dependency: the compiled path is the one tested
+    rng = np.random.default_rng(4)
+    normals = np.vstack([rng.normal(size=(2000, 3)) * rng.uniform(0.01, 10, size=(2000, 1)), np.eye(3), -np.eye(3)])
+    mu = rng.uniform(0.2, 5.0, size=len(normals)) if per_contact else 0.7
+    n_fc = 8
+    D = friction_cone_generators(normals, mu, n_fc)
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    cos_b = 1.0 / np.sqrt(1.0 + np.asarray(mu) ** 2)
+    reference = _generators_reference(n, cos_b, np.asarray(mu) * cos_b, 2 * np.pi * np.arange(n_fc) / n_fc,
+                                      int(per_contact))
+    np.testing.assert_allclose(D, reference, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="row 2 has zero length"):
+        friction_cone_generators(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), mu if not per_contact
+                                 else mu[:3], n_fc)
+
+
 @pytest.mark.parametrize(
     "normals, mu, n_fc, match",
     [

@@ -251,16 +251,28 @@ def _cone_violation_k_nearest(geo, points_O, inward_O, half_angle, radius=NORMAL
     return beyond[rows, best], normals[rows, best]
 
 
+@pytest.mark.parametrize("k", [12, 3])
 @pytest.mark.parametrize("name", ["wrench", "probe"])
-def test_cone_violation_equals_the_k_nearest_form_to_the_bit(name):
-    """Near the surface (some samples within radius, some none) and on it: the same values and normals exactly."""
+def test_cone_violation_compiled_and_by_tree_equal_the_k_nearest_form(name, k):
+    """Near the surface (some samples within radius, some none) and on it: the compiled test (the default path)
+    and the kd-tree path give the one-query form's excess to rounding, and its sample but where two tie."""
     geo = ObjectGeometry.from_model(load_model(name), motion_radius=0.005)
     rng = np.random.default_rng(5)
     idx = rng.integers(0, len(geo.points_O), 3000)
     points = geo.points_O[idx] + rng.normal(size=(3000, 3)) * np.repeat([0.0, 5e-4, 2e-3], 1000)[:, None]
     forces = rng.normal(size=(3000, 3))
     forces /= np.linalg.norm(forces, axis=1, keepdims=True)
-    beyond, normals = geo.cone_violation(points, forces, 0.4)
-    ref_beyond, ref_normals = _cone_violation_k_nearest(geo, points, forces, 0.4)
-    np.testing.assert_array_equal(beyond, ref_beyond)
-    np.testing.assert_array_equal(normals, ref_normals)
+    ref_beyond, ref_normals = _cone_violation_k_nearest(geo, points, forces, 0.4, k=k)
+    dist, _ = geo.tree.query(points, k=k + 1)
+    assert (dist[:, 0] > NORMAL_RADIUS).sum() > 100  # contacts with no sample within radius: the tree's part
+    if k == 3:
+        assert (dist[:, k] <= NORMAL_RADIUS).sum() > 100  # and with more than k: the nearest k count
+    assert (ref_beyond > 0).mean() > 0.3  # forces outside some cones
+    # Where the k-th and the next sample lie equally far (a contact exactly on a regular grid of samples),
+    # either is one of "the nearest k": those few are left out.
+    tie = np.isclose(dist[:, k - 1], dist[:, k], rtol=0, atol=1e-12) & (dist[:, k - 1] <= NORMAL_RADIUS)
+    assert tie.mean() < 0.02
+    for beyond, normals in (geo.cone_violation(points, forces, 0.4, k=k),
+                            geo.cone_violation_by_tree(points, forces, 0.4, k=k)):
+        np.testing.assert_allclose(beyond[~tie], ref_beyond[~tie], rtol=0, atol=1e-12)
+        assert np.any(normals != ref_normals, axis=1).mean() < 0.005

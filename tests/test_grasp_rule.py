@@ -103,3 +103,25 @@ def test_a_pose_far_off_the_pads_is_refused_with_the_coverage_named(models):
     assert far is not None and "finger pad" in far
     deep = grasp_problem(wrench, np.array([0.0, -0.04, 0.0]))  # 4 cm down: the tab reaches into the palm
     assert deep is not None and "inside the object" in deep
+
+
+def test_remembered_answers_are_the_answers(models, monkeypatch):
+    """The rule remembers each pose's answer: a batch of remembered and new poses, and a store that starts
+    again when full, give a fresh rule's verdict entry for entry."""
+    model = models["wrench"]
+    rng = np.random.default_rng(5)
+    poses = _poses("tool", rng, n=120)
+    fresh = grasp_rule(model).verdict(poses)
+    assert 0 < fresh.valid.sum() < len(poses)  # both answers occur
+    rule = grasp_rule(model)
+    monkeypatch.setattr(type(rule), "REMEMBERED", 100)
+    rule.verdict(poses[:70])
+    assert len(rule._answers) == 70
+    mixed = np.concatenate([poses[50:120], poses[:50]])  # 20 remembered first, then 50 new: the store restarts
+    again = rule.verdict(mixed)
+    order = np.r_[50:120, 0:50]
+    np.testing.assert_array_equal(again.valid, fresh.valid[order])
+    np.testing.assert_array_equal(again.pad_coverage, fresh.pad_coverage[order])
+    np.testing.assert_array_equal(again.finger_depth, fresh.finger_depth[order])
+    assert len(rule._answers) <= 100
+    np.testing.assert_array_equal(rule.verdict(poses).valid, fresh.valid)

@@ -35,6 +35,24 @@ def test_contact_loss_matches_a_direct_double_sum():
             assert got[i, j] == pytest.approx(ref, rel=1e-12)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_compiled_pair_sums_match_the_numpy_losses(monkeypatch, workers):
+    """The compiled L_C and L_F (what the filter computes) against the numpy reference, 1 and 2 threads."""
+    from multiscope.estimator.pair_kernel import pair_sums
+    from multiscope.models import sdf as sdf_module
+
+    monkeypatch.setattr(sdf_module, "WORKERS", workers)
+    rng = np.random.default_rng(7)
+    n_t, n_p, k_t, k_p = 97, 70, 6, 5  # uneven, so each thread's slice and the two K's count
+    pt, pp = rng.normal(size=(n_t, k_t, 3)) * 0.05, rng.normal(size=(n_p, k_p, 3)) * 0.05
+    ft, fp = rng.normal(size=(n_t, k_t, 3)) * 3.0, rng.normal(size=(n_p, k_p, 3)) * 3.0
+    st, sp = rng.dirichlet(np.ones(k_t), n_t), rng.dirichlet(np.ones(k_p), n_p)
+    contact, force = pair_sums(pt, ft, st, pp, fp, sp)
+    np.testing.assert_allclose(contact, L.pairwise_contact_loss(pt, st, pp, sp), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(force, L.pairwise_force_loss(ft, st, fp, sp), rtol=1e-12, atol=0)
+    assert contact.min() > 0.01 and force.min() > 0.1  # not a sum of nothing
+
+
 def test_force_loss_zero_for_equal_and_opposite_forces():
     f = np.array([[[0.0, 0.0, 3.0]]])
     s = np.ones((1, 1))

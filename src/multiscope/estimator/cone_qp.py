@@ -161,20 +161,36 @@ def friction_cone_generators(inward_normals: np.ndarray, mu: float | np.ndarray,
     if int(n_fc) != n_fc or n_fc < 3:
         raise ValueError(f"n_fc: expected an integer >= 3, got {n_fc}")
     n_fc = int(n_fc)
+    cos_b = 1.0 / np.sqrt(1.0 + mu * mu)
+    sin_b = mu * cos_b
+    phi = 2.0 * np.pi * np.arange(n_fc) / n_fc
+    kernel = _generators_kernel()
+    if kernel is not None and normals.shape[0]:
+        D = np.empty((normals.shape[0], n_fc, 3))
+        short = kernel(np.ascontiguousarray(normals), np.atleast_1d(cos_b), np.atleast_1d(sin_b), np.cos(phi),
+                       np.sin(phi), D)
+        if short >= 0:
+            raise ValueError(f"inward_normals: row {short} has zero length")
+        return D
     norms = np.linalg.norm(normals, axis=1)
     if normals.shape[0] and not np.all(norms > 0.0):
         i = int(np.argmin(norms))
         raise ValueError(f"inward_normals: row {i} has zero length")
     n = normals / norms[:, None] if normals.shape[0] else normals
+    return _generators_reference(n, cos_b, sin_b, phi, mu.ndim)
+
+
+def _generators_reference(n: np.ndarray, cos_b, sin_b, phi: np.ndarray, per_contact: int) -> np.ndarray:
+    """:func:`friction_cone_generators`' edges from unit normals ``n`` (N, 3), plainly vectorised: the reference
+    (and the path without numba) of the compiled :func:`_generators_kernel`, which does the same arithmetic a
+    contact at a time."""
+    n_fc = len(phi)
     t1, t2 = _tangent_basis(n)
-    cos_b = 1.0 / np.sqrt(1.0 + mu * mu)
-    sin_b = mu * cos_b
-    phi = 2.0 * np.pi * np.arange(n_fc) / n_fc
-    if mu.ndim == 0:
+    if not per_contact:
         ct, st = sin_b * np.cos(phi), sin_b * np.sin(phi)
     else:  # per contact: (N, n_fc)
         ct, st = sin_b[:, None] * np.cos(phi), sin_b[:, None] * np.sin(phi)
-    cos_n = cos_b * n if mu.ndim == 0 else cos_b[:, None] * n
+    cos_n = cos_b * n if not per_contact else cos_b[:, None] * n
     # One (N, n_fc) pass per component; unit to rounding (cos^2 + sin^2 = 1).
     D = np.empty((n.shape[0], n_fc, 3))
     comp = np.empty((n.shape[0], n_fc))
@@ -297,6 +313,57 @@ def _numba_kernel():
         if _NUMBA_KERNEL is None:
             _build_numba_kernel()
         return _NUMBA_KERNEL or None
+
+
+_GENERATORS_KERNEL = None  # as _NUMBA_KERNEL, for the friction cones' edges
+_GENERATORS_LOCK = threading.Lock()  # its own: the QP kernel's build calls friction_cone_generators
+
+
+def _generators_kernel():
+    """The compiled :func:`_generators_reference` (built on first use; None without numba).
+
+    CPFGrasp builds the cones of every CLP at every step (thousands of contacts a call), where
+    numpy's dozen ``(N, n_fc)`` temporaries took as long as the QP itself. This writes each edge
+    once, with the reference's operations in its order (Duff et al.'s basis, then
+    ``(t1 cos + t2 sin) + cos_b n``), so the two agree to rounding.
+    """
+    global _GENERATORS_KERNEL
+    with _GENERATORS_LOCK:
+        if _GENERATORS_KERNEL is None:
+            try:
+                import numba
+            except ImportError:
+                _GENERATORS_KERNEL = False
+                return None
+
+            @numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+            def generators(normals, cos_b, sin_b, cos_phi, sin_phi, D):  # pragma: no cover - compiled
+                # Returns the first row of zero length (then D is unfinished), or -1.
+                shared = cos_b.shape[0] == 1
+                for i in range(normals.shape[0]):
+                    x, y, z = normals[i, 0], normals[i, 1], normals[i, 2]
+                    norm = np.sqrt(x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
+                    if not norm > 0.0:
+                        return i
+                    nx, ny, nz = x / norm, y / norm, z / norm
+                    sign = 1.0 if nz >= 0.0 else -1.0
+                    a = -1.0 / (sign + nz)
+                    b = nx * ny * a
+                    t1x, t1y, t1z = 1.0 + sign * nx * nx * a, sign * b, -sign * nx
+                    t2x, t2y, t2z = b, sign + ny * ny * a, -ny
+                    cb = cos_b[0] if shared else cos_b[i]
+                    sb = sin_b[0] if shared else sin_b[i]
+                    cnx, cny, cnz = cb * nx, cb * ny, cb * nz
+                    for k in range(cos_phi.shape[0]):
+                        ct = sb * cos_phi[k]
+                        st = sb * sin_phi[k]
+                        D[i, k, 0] = t1x * ct + t2x * st + cnx
+                        D[i, k, 1] = t1y * ct + t2y * st + cny
+                        D[i, k, 2] = t1z * ct + t2z * st + cnz
+                return -1
+
+            _GENERATORS_KERNEL = generators
+        return _GENERATORS_KERNEL or None
 
 
 def _build_numba_kernel() -> None:

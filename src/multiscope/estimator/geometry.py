@@ -13,7 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multiscope.models.object_model import ObjectModel, SignedDistance
+from multiscope.estimator.sample_grid import MAX_K, SampleGrid
 from multiscope.models.sampling import sharp_edge_samples
+from multiscope.models.sdf import HAVE_NUMBA
 
 #: Samples within this distance (m) of a contact count for its friction cone (see ``cone_violation``).
 NORMAL_RADIUS = 0.0012
@@ -155,6 +157,32 @@ class ObjectGeometry:
             ``(beyond (n,), normal (n, 3))``: the smallest angle (rad, >= 0) by which the force
             leaves a nearby sample's (widened) cone, and that sample's outward normal.
         """
+        grid = self._sample_grid(radius) if k <= MAX_K else None
+        if grid is not None:  # the compiled test (multiscope.estimator.sample_grid); the tree for the lonely
+            points_O = np.atleast_2d(points_O)
+            beyond, best = grid.cone_violation(points_O, inward_O, half_angle, k)
+            lonely = best < 0
+            if lonely.any():
+                _, best[lonely] = self.tree.query(points_O[lonely], k=1)
+                normals = self.normals_O[best[lonely]]
+                cos = np.clip(-np.einsum("nj,nj->n", normals, np.atleast_2d(inward_O)[lonely]), -1.0, 1.0)
+                beyond[lonely] = np.maximum(np.arccos(cos) - half_angle - self.cone_extra[best[lonely]], 0.0)
+            return beyond, self.normals_O[best]
+        return self.cone_violation_by_tree(points_O, inward_O, half_angle, radius, k)
+
+    def _sample_grid(self, radius: float) -> SampleGrid | None:
+        """The samples binned for ``radius`` (built on first use, one per radius; None without numba)."""
+        if not HAVE_NUMBA:
+            return None
+        grids = self.__dict__.setdefault("_grids", {})
+        if radius not in grids:
+            grids[radius] = SampleGrid(self.points_O, self.normals_O, self.cone_extra, radius)
+        return grids[radius]
+
+    def cone_violation_by_tree(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
+                               radius: float = NORMAL_RADIUS, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cone_violation` with scipy's kd-tree and numpy: the reference of the compiled path, and the
+        path without numba."""
         # Only samples within radius count (and the nearest): the tree is asked for those alone, then for
         # the nearest of the points with none within radius. The same samples, in the same order, as one
         # query for the k nearest, and several times faster (most of the k nearest lie beyond radius).

@@ -27,6 +27,7 @@ from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.filter_state import Consistency, MemoryEntry, ObjectSetup, timed
 from multiscope.estimator.line_model import force_norm, line_offset
 from multiscope.estimator.observations import ActionObservation
+from multiscope.estimator.pair_kernel import pair_sums
 from multiscope.estimator.resampling import weights_from_scores
 from multiscope.transforms import invert, pose2d_to_matrix, rotate_vectors, transform_points
 
@@ -175,11 +176,19 @@ class PairModel:
 
         # Cheap losses for every tool x probe combination.
         cheap = np.zeros((n, n))
+        sums = None
+        if c.losses.contact or c.losses.force:  # both in one compiled pass (None without numba)
+            sums = pair_sums(tops["tool"][0], tops["tool"][1], tops["tool"][2],
+                             tops["probe"][0], tops["probe"][1], tops["probe"][2])
         if c.losses.contact:
-            cheap += L.pairwise_contact_loss(tops["tool"][0], tops["tool"][2], tops["probe"][0], tops["probe"][2]) / scales.contact_scale(
-                {arm: np.linalg.norm(contact_E[arm], axis=1) for arm in ARMS}, c.scale_contact)
+            l_c = sums[0] if sums is not None else L.pairwise_contact_loss(tops["tool"][0], tops["tool"][2],
+                                                                            tops["probe"][0], tops["probe"][2])
+            cheap += l_c / scales.contact_scale({arm: np.linalg.norm(contact_E[arm], axis=1) for arm in ARMS},
+                                                c.scale_contact)
         if c.losses.force:
-            cheap += L.pairwise_force_loss(tops["tool"][1], tops["tool"][2], tops["probe"][1], tops["probe"][2]) / scales.force
+            l_f = sums[1] if sums is not None else L.pairwise_force_loss(tops["tool"][1], tops["tool"][2],
+                                                                          tops["probe"][1], tops["probe"][2])
+            cheap += l_f / scales.force
         if c.losses.wrench:
             lw_t = L.wrench_loss(eps["tool"], error_min["tool"]) / c.scale_wrench
             lw_p = L.wrench_loss(eps["probe"], error_min["probe"]) / c.scale_wrench

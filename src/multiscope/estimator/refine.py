@@ -92,7 +92,6 @@ def refine(objects: dict, observations: list, start: dict[str, np.ndarray], conf
         params0 = problem.initial_params(start, observations)
         param_scale = np.tile([0.005, 0.005, 0.005, 0.3, 0.3, 0.3], problem.n)
     else:
-        problem = LineModel(objects, observations, config)
         contacts0 = seater.seated_contacts(start)
         # Each line's noise is evaluated at the starting contact's distance from that arm's E.
         levers = {arm: np.array([np.linalg.norm(ob.W_T_E[arm][:3, :3].T @ (c - ob.W_T_E[arm][:3, 3]))

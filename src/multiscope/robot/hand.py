@@ -152,6 +152,9 @@ class GraspRule:
         self.min_pad_coverage = float(min_pad_coverage)
         self.finger_grid = float(finger_grid)
         self.pad_grid = float(pad_grid)
+        # pose bytes -> (valid, pad coverage, finger depth): the filter asks again about the poses it kept
+        # (a sixth of a trial's questions; see verdict).
+        self._answers: dict[bytes, tuple[bool, float, float]] = {}
 
     @cached_property
     def finger_points_E(self) -> np.ndarray:
@@ -171,12 +174,33 @@ class GraspRule:
         R_T = np.swapaxes(R, 1, 2)  # p_O = R^T (p_E - t)
         return placed_distance_summary(self.sdf, R_T, -np.einsum("kij,kj->ki", R_T, t), points_E)
 
+    #: Poses whose answers are kept; past it the store starts again (a search's thousands of one-off candidates).
+    REMEMBERED = 20000
+
     def verdict(self, poses: np.ndarray) -> GraspVerdict:
-        """Apply the rule to ``poses`` ``(n, 3)`` (or ``(3,)``) ``[x, z, theta]`` (m, rad)."""
-        poses = np.atleast_2d(np.asarray(poses, dtype=float))
-        depth = np.maximum(-self._placed(poses, self.finger_points_E)[0], 0.0)
-        coverage = self._placed(poses, self.pad_points_E)[1] / len(self.pad_points_E)
-        valid = (depth <= self.tolerance) & (coverage >= self.min_pad_coverage)
+        """Apply the rule to ``poses`` ``(n, 3)`` (or ``(3,)``) ``[x, z, theta]`` (m, rad).
+
+        The answer for a pose is a function of its exact value, and the filter asks about the same
+        poses again (the pairs it carries, each SCOPE step's population once noised and once weighed):
+        answers are remembered per pose (its bytes) and only new poses are placed.
+        """
+        poses = np.ascontiguousarray(np.atleast_2d(np.asarray(poses, dtype=float)))
+        answers = self._answers
+        keys = [row.tobytes() for row in poses]
+        known = [answers.get(key) for key in keys]
+        new = [i for i, answer in enumerate(known) if answer is None]
+        valid, coverage, depth = np.empty(len(poses), dtype=bool), np.empty(len(poses)), np.empty(len(poses))
+        if len(new) < len(poses):
+            old = [i for i, answer in enumerate(known) if answer is not None]
+            valid[old], coverage[old], depth[old] = np.array([known[i] for i in old]).T
+        if new:
+            placed = poses[new]
+            depth[new] = d = np.maximum(-self._placed(placed, self.finger_points_E)[0], 0.0)
+            coverage[new] = f = self._placed(placed, self.pad_points_E)[1] / len(self.pad_points_E)
+            valid[new] = ok = (d <= self.tolerance) & (f >= self.min_pad_coverage)
+            if len(answers) + len(new) > self.REMEMBERED:
+                answers.clear()
+            answers.update(zip((keys[i] for i in new), zip(ok.tolist(), f.tolist(), d.tolist())))
         return GraspVerdict(valid, coverage, depth)
 
     def valid(self, poses: np.ndarray) -> np.ndarray:

@@ -1,0 +1,124 @@
+"""The friction-cone test against the surface samples near a point, compiled (numba).
+
+:meth:`multiscope.estimator.geometry.ObjectGeometry.cone_violation` asks, for each contact,
+how far its force leaves the cone of the best of the surface samples within ``radius``
+(the nearest ``k``). The joint search asks it for thousands of contacts per iteration, the
+refinement for five at every solver evaluation, the line memory at every SCOPE step: with
+a kd-tree query and a dozen numpy passes a call, it was a seventh of a trial's time.
+
+This does the same a contact at a time, over a uniform grid of cells one radius wide
+(every sample within the radius of a point lies in the 27 cells around it): the samples
+within the radius, the nearest ``k`` of them in order of distance, the first with the
+least excess. A contact with no sample within the radius is left to the kd-tree (its
+nearest sample, as the tree-only path takes it). The kd-tree path stays as the reference
+(``tests/test_geometry_kernels.py`` holds the two together) and as the path without numba.
+
+Written here, not found in a library: scipy's kd-tree answers the neighbours but not the
+cone test, and its per-call cost is what five contacts a call pay for.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multiscope.models import sdf as _sdf
+from multiscope.models.sdf import HAVE_NUMBA, run_split
+
+#: Contacts per thread below which one thread does it all.
+_MIN_PER_THREAD = 512
+#: The most nearby samples a contact's test keeps (the kd-tree path's ``k`` may not be larger).
+MAX_K = 64
+
+if HAVE_NUMBA:
+    import numba
+
+    @numba.njit(nogil=True, cache=True)
+    def _cone_kernel(samples, normals, extra, origin, inv_cell, dims, starts, items, query, inward, half_angle,
+                     radius, k, lo, hi, beyond, best):  # pragma: no cover - compiled
+        # best[i] = the chosen sample (-1: none within radius); beyond[i] its excess (rad).
+        near_d = np.empty(k)
+        near_i = np.empty(k, dtype=np.int64)
+        nx, ny, nz = dims[0], dims[1], dims[2]
+        for i in range(lo, hi):
+            qx, qy, qz = query[i, 0], query[i, 1], query[i, 2]
+            gx = (qx - origin[0]) * inv_cell
+            gy = (qy - origin[1]) * inv_cell
+            gz = (qz - origin[2]) * inv_cell
+            count = 0
+            if -1.0 <= gx < nx + 1.0 and -1.0 <= gy < ny + 1.0 and -1.0 <= gz < nz + 1.0:
+                cx, cy, cz = int(np.floor(gx)), int(np.floor(gy)), int(np.floor(gz))
+                for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+                    for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                        for az in range(max(cz - 1, 0), min(cz + 2, nz)):
+                            cell = (ax * ny + ay) * nz + az
+                            for s in range(starts[cell], starts[cell + 1]):
+                                j = items[s]
+                                dx = qx - samples[j, 0]
+                                dy = qy - samples[j, 1]
+                                dz = qz - samples[j, 2]
+                                d = np.sqrt(dx * dx + dy * dy + dz * dz)
+                                if d > radius or (count == k and d >= near_d[k - 1]):
+                                    continue
+                                # insert, keeping the nearest k in order (ties: the first found first)
+                                m = count if count < k else k - 1
+                                while m > 0 and near_d[m - 1] > d:
+                                    near_d[m] = near_d[m - 1]
+                                    near_i[m] = near_i[m - 1]
+                                    m -= 1
+                                near_d[m] = d
+                                near_i[m] = j
+                                if count < k:
+                                    count += 1
+            if count == 0:
+                best[i] = -1
+                beyond[i] = np.inf
+                continue
+            fx, fy, fz = inward[i, 0], inward[i, 1], inward[i, 2]
+            least = np.inf
+            chosen = -1
+            for m in range(count):
+                j = near_i[m]
+                cos = -(normals[j, 0] * fx + normals[j, 1] * fy + normals[j, 2] * fz)
+                cos = min(max(cos, -1.0), 1.0)
+                b = max(np.arccos(cos) - half_angle - extra[j], 0.0)
+                if b < least:
+                    least = b
+                    chosen = j
+            best[i] = chosen
+            beyond[i] = least
+
+
+class SampleGrid:
+    """The surface samples binned into cells ``radius`` wide, for :meth:`cone_violation`.
+
+    Args:
+        points: ``(M, 3)`` samples (O); normals ``(M, 3)`` outward unit; extra ``(M,)`` rad each
+            sample's cone widening (:attr:`~multiscope.estimator.geometry.ObjectGeometry.cone_extra`).
+        radius: m, the neighbourhood the test looks in.
+    """
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, extra: np.ndarray, radius: float):
+        self.points = np.ascontiguousarray(points, dtype=float)
+        self.normals = np.ascontiguousarray(normals, dtype=float)
+        self.extra = np.ascontiguousarray(extra, dtype=float)
+        self.radius = float(radius)
+        self.origin = self.points.min(axis=0)
+        self.inv_cell = 1.0 / self.radius
+        cells = np.floor((self.points - self.origin) * self.inv_cell).astype(np.int64)
+        self.dims = cells.max(axis=0) + 1
+        flat = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
+        self.items = np.argsort(flat, kind="stable").astype(np.int64)
+        self.starts = np.searchsorted(flat[self.items], np.arange(int(np.prod(self.dims)) + 1)).astype(np.int64)
+
+    def cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
+                       k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(beyond (n,), chosen sample (n,))``: the least excess (rad) over the nearest ``k`` samples within the
+        radius, and that sample (-1 where none is within it: beyond is then inf)."""
+        query = np.ascontiguousarray(points_O, dtype=float).reshape(-1, 3)
+        inward = np.ascontiguousarray(inward_O, dtype=float).reshape(-1, 3)
+        n = len(query)
+        beyond, best = np.empty(n), np.empty(n, dtype=np.int64)
+        run_split(_cone_kernel, (self.points, self.normals, self.extra, self.origin, self.inv_cell, self.dims,
+                                 self.starts, self.items, query, inward, float(half_angle), self.radius, int(k)),
+                  n, (beyond, best), max(1, min(_sdf.WORKERS, n // _MIN_PER_THREAD)))
+        return beyond, best
