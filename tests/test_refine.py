@@ -79,6 +79,29 @@ def test_analytic_jacobian_matches_finite_differences_away_from_kinks(problem, c
     assert compared > 0.97 * 6 * J.size
 
 
+def test_compiled_terms_match_the_numpy_terms(problem):
+    """The compiled rows (the default path) against the numpy reference: near the truth, and with contacts far
+    off either surface (no sample within the cone's radius), residuals and Jacobian to rounding."""
+    objects, observations, truth, config = problem
+    p = LineModel(objects, observations, config)
+    assert p._compiled_args() is not None
+    rng = np.random.default_rng(3)
+    active = 0
+    for spread in (0.0005, 0.001, 0.01):
+        for _ in range(20):
+            poses = [TRUTH[arm] + rng.uniform(-1, 1, 3) * [0.003, 0.003, np.deg2rad(3.0)] for arm in ARMS]
+            contacts = truth.contact_points_W + rng.uniform(-spread, spread, truth.contact_points_W.shape)
+            x = np.concatenate(poses + [contacts.ravel()])
+            res, jac = p.terms(x, True)
+            ref_res, ref_jac = p.terms_numpy(x, True)
+            np.testing.assert_allclose(res, ref_res, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(jac, ref_jac, rtol=1e-9, atol=1e-9 * np.abs(ref_jac).max())
+            np.testing.assert_array_equal(p.terms(x, False)[0], res)
+            assert p.terms(x, False)[1] is None
+            active += int(np.count_nonzero(res[:, 6:]))
+    assert active > 20  # forces outside a cone, so the cone rows and their derivative are compared too
+
+
 def test_the_residual_memo_answers_for_the_point_asked_even_when_the_caller_reuses_its_array(problem):
     """The residuals and Jacobian share one evaluation per point: asking at another point, or at the same
     array changed in place (a solver's work buffer), must evaluate there, never return the last point's."""

@@ -21,8 +21,16 @@ import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.estimator import losses as L
-from multiscope.models.sdf import signed_distance
+from multiscope.estimator.geometry import NORMAL_RADIUS
+from multiscope.models.sdf import HAVE_NUMBA, GridSDF, signed_distance
 from multiscope.transforms import pose2d_to_matrix, rot_y
+
+
+if HAVE_NUMBA:
+    from multiscope.estimator.line_kernel import arm_terms
+
+#: The nearest samples within the radius whose cones a contact may use (``ObjectGeometry.cone_violation``'s ``k``).
+CONE_NEIGHBOURS = 12
 
 
 def force_norm(wrench: np.ndarray) -> float:
@@ -116,8 +124,48 @@ class LineModel:
     def unpack(self, x: np.ndarray):
         return {"tool": x[0:3], "probe": x[3:6]}, x[6:].reshape(self.n, 3)
 
+    def _compiled_args(self) -> dict[str, tuple] | None:
+        """arm -> the arguments :func:`multiscope.estimator.line_kernel.arm_terms` takes besides the point, or None
+        where the compiled path does not apply (no numba, the smooth cone, an SDF that is not a grid)."""
+        if "_kernel_args" not in self.__dict__:
+            args = None
+            if HAVE_NUMBA and self.config.refine_cone == "samples" and all(
+                    isinstance(self.objects[arm].geometry.sdf, GridSDF) for arm in ARMS):
+                args = {}
+                f = np.ascontiguousarray
+                for arm in ARMS:
+                    geo = self.objects[arm].geometry
+                    sdf, grid = geo.sdf, geo._sample_grid(NORMAL_RADIUS)
+                    args[arm] = (f(self.E_R_W[arm]), f(self.E_t_W[arm]), f(self.force_E[arm]), f(self.line_point[arm]),
+                                 f(self.line_basis[arm]), f(self.line_sigma[arm]), f(self.angle_sigma[arm]),
+                                 sdf.table, sdf.origin, sdf.resolution, f(sdf.box_min), f(sdf.box_max),
+                                 grid.points, grid.normals, grid.extra, grid.origin, grid.inv_cell, grid.dims,
+                                 grid.starts, grid.items, grid.radius, CONE_NEIGHBOURS)
+            self._kernel_args = args
+        return self._kernel_args
+
     def terms(self, x: np.ndarray, jacobian: bool):
-        """Residuals ``(n, 8)`` per poke: line t (2), line p (2), surface t, surface p, cone t, cone p; and Jacobian."""
+        """Residuals ``(n, 8)`` per poke: line t (2), line p (2), surface t, surface p, cone t, cone p; and Jacobian.
+
+        Compiled (:mod:`multiscope.estimator.line_kernel`) where it applies; :meth:`terms_numpy` otherwise, and
+        as its reference."""
+        compiled = self._compiled_args()
+        if compiled is None:
+            return self.terms_numpy(x, jacobian)
+        c = self.config
+        poses, contacts = self.unpack(x)
+        contacts = np.ascontiguousarray(contacts)
+        n = self.n
+        res = np.empty((n, 8))
+        jac = np.zeros((n, 8, 6 + 3 * n)) if jacobian else np.zeros((1, 1, 1))
+        cone = float(np.arctan(c.mu))
+        for k, arm in enumerate(ARMS):
+            arm_terms(k, np.ascontiguousarray(poses[arm], dtype=float), contacts, *compiled[arm], cone,
+                      float(c.refine_surface_sigma), jacobian, res, jac)
+        return res, (jac if jacobian else None)
+
+    def terms_numpy(self, x: np.ndarray, jacobian: bool):
+        """:meth:`terms` in numpy (any SDF, either cone)."""
         c = self.config
         poses, contacts = self.unpack(x)
         n = self.n

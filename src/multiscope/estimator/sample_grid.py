@@ -33,59 +33,68 @@ if HAVE_NUMBA:
     import numba
 
     @numba.njit(nogil=True, cache=True)
+    def cone_at(samples, normals, extra, origin, inv_cell, dims, starts, items, radius, qx, qy, qz, fx, fy, fz,
+                half_angle, near_d, near_i):  # pragma: no cover - compiled
+        """One contact ``q`` with force direction ``f`` (inward): ``(beyond, chosen sample)``, the least
+        excess (rad) over the nearest ``len(near_d)`` samples within ``radius``; ``(inf, -1)`` where
+        none is within it. ``near_d``, ``near_i``: scratch of length ``k``."""
+        k = near_d.shape[0]
+        nx, ny, nz = dims[0], dims[1], dims[2]
+        gx = (qx - origin[0]) * inv_cell
+        gy = (qy - origin[1]) * inv_cell
+        gz = (qz - origin[2]) * inv_cell
+        count = 0
+        if -1.0 <= gx < nx + 1.0 and -1.0 <= gy < ny + 1.0 and -1.0 <= gz < nz + 1.0:
+            cx, cy, cz = int(np.floor(gx)), int(np.floor(gy)), int(np.floor(gz))
+            for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+                for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    for az in range(max(cz - 1, 0), min(cz + 2, nz)):
+                        cell = (ax * ny + ay) * nz + az
+                        for s in range(starts[cell], starts[cell + 1]):
+                            j = items[s]
+                            dx = qx - samples[j, 0]
+                            dy = qy - samples[j, 1]
+                            dz = qz - samples[j, 2]
+                            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+                            if d > radius or (count == k and d >= near_d[k - 1]):
+                                continue
+                            # insert, keeping the nearest k in order (ties: the first found first)
+                            m = count if count < k else k - 1
+                            while m > 0 and near_d[m - 1] > d:
+                                near_d[m] = near_d[m - 1]
+                                near_i[m] = near_i[m - 1]
+                                m -= 1
+                            near_d[m] = d
+                            near_i[m] = j
+                            if count < k:
+                                count += 1
+        least = np.inf
+        chosen = -1
+        for m in range(count):
+            j = near_i[m]
+            b = sample_excess(normals, extra, j, fx, fy, fz, half_angle)
+            if b < least:
+                least = b
+                chosen = j
+        return least, chosen
+
+    @numba.njit(nogil=True, cache=True)
+    def sample_excess(normals, extra, j, fx, fy, fz, half_angle):  # pragma: no cover - compiled
+        """How far (rad, >= 0) the inward force ``f`` leaves sample ``j``'s (widened) cone."""
+        cos = -(normals[j, 0] * fx + normals[j, 1] * fy + normals[j, 2] * fz)
+        cos = min(max(cos, -1.0), 1.0)
+        return max(np.arccos(cos) - half_angle - extra[j], 0.0)
+
+    @numba.njit(nogil=True, cache=True)
     def _cone_kernel(samples, normals, extra, origin, inv_cell, dims, starts, items, query, inward, half_angle,
                      radius, k, lo, hi, beyond, best):  # pragma: no cover - compiled
         # best[i] = the chosen sample (-1: none within radius); beyond[i] its excess (rad).
         near_d = np.empty(k)
         near_i = np.empty(k, dtype=np.int64)
-        nx, ny, nz = dims[0], dims[1], dims[2]
         for i in range(lo, hi):
-            qx, qy, qz = query[i, 0], query[i, 1], query[i, 2]
-            gx = (qx - origin[0]) * inv_cell
-            gy = (qy - origin[1]) * inv_cell
-            gz = (qz - origin[2]) * inv_cell
-            count = 0
-            if -1.0 <= gx < nx + 1.0 and -1.0 <= gy < ny + 1.0 and -1.0 <= gz < nz + 1.0:
-                cx, cy, cz = int(np.floor(gx)), int(np.floor(gy)), int(np.floor(gz))
-                for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
-                    for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
-                        for az in range(max(cz - 1, 0), min(cz + 2, nz)):
-                            cell = (ax * ny + ay) * nz + az
-                            for s in range(starts[cell], starts[cell + 1]):
-                                j = items[s]
-                                dx = qx - samples[j, 0]
-                                dy = qy - samples[j, 1]
-                                dz = qz - samples[j, 2]
-                                d = np.sqrt(dx * dx + dy * dy + dz * dz)
-                                if d > radius or (count == k and d >= near_d[k - 1]):
-                                    continue
-                                # insert, keeping the nearest k in order (ties: the first found first)
-                                m = count if count < k else k - 1
-                                while m > 0 and near_d[m - 1] > d:
-                                    near_d[m] = near_d[m - 1]
-                                    near_i[m] = near_i[m - 1]
-                                    m -= 1
-                                near_d[m] = d
-                                near_i[m] = j
-                                if count < k:
-                                    count += 1
-            if count == 0:
-                best[i] = -1
-                beyond[i] = np.inf
-                continue
-            fx, fy, fz = inward[i, 0], inward[i, 1], inward[i, 2]
-            least = np.inf
-            chosen = -1
-            for m in range(count):
-                j = near_i[m]
-                cos = -(normals[j, 0] * fx + normals[j, 1] * fy + normals[j, 2] * fz)
-                cos = min(max(cos, -1.0), 1.0)
-                b = max(np.arccos(cos) - half_angle - extra[j], 0.0)
-                if b < least:
-                    least = b
-                    chosen = j
-            best[i] = chosen
-            beyond[i] = least
+            beyond[i], best[i] = cone_at(samples, normals, extra, origin, inv_cell, dims, starts, items, radius,
+                                         query[i, 0], query[i, 1], query[i, 2], inward[i, 0], inward[i, 1],
+                                         inward[i, 2], half_angle, near_d, near_i)
 
 
 class SampleGrid:
