@@ -20,6 +20,7 @@ from fingerprint import fingerprint  # noqa: E402
 from multiscope.arms import ARMS  # noqa: E402
 from multiscope.episode import episode_from_dict, episode_to_dict  # noqa: E402
 from multiscope.estimator.api import estimate_episode  # noqa: E402
+from multiscope.estimator import fast_paths  # noqa: E402
 from multiscope.estimator.config import EstimatorConfig  # noqa: E402
 from multiscope.estimator.online import OnlineEstimate  # noqa: E402
 from multiscope.experiments.simulated import simulate_episode  # noqa: E402
@@ -45,7 +46,10 @@ def _poses(estimate) -> list[float]:
 
 
 @pytest.mark.parametrize("case", UNCHANGED["cases"], ids=lambda c: f"noise{c['noise']:g}")
-def test_closed_loop_episodes_and_estimates_are_unchanged_to_the_bit(case):
+def test_closed_loop_episodes_and_estimates_are_unchanged_to_the_bit(case, monkeypatch):
+    # The numpy references (multiscope/estimator/fast_paths.py): the arithmetic these were recorded with; the
+    # compiled paths are held to them by their own tests, to rounding.
+    monkeypatch.setattr(fast_paths, "ENABLED", False)
     recorded = UNCHANGED["fingerprint"]
     if fingerprint() != recorded:
         pytest.skip("recorded in another numeric environment (tests/fingerprint.py): bit-for-bit holds only in one")

@@ -12,6 +12,7 @@ from fingerprint import fingerprint
 
 from multiscope.arms import ARMS
 from multiscope.cli import main
+from multiscope.estimator import fast_paths
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.result import EstimateResult, load_result
 from multiscope.experiments.record import TrialRecord
@@ -43,7 +44,12 @@ def _fresh_result():
     # were recorded: with the old settings, the records are the old ones.
     config = EstimatorConfig(seed=case["seed"], consistency_alpha=0.0, free_space=False, joint_search_line_shortlist=96,
                              **unchanged["config"])
-    estimates, driver = estimate_episode(episode, models, config)
+    # The numpy references: the arithmetic these were recorded with (multiscope/estimator/fast_paths.py).
+    fast_paths.ENABLED = False
+    try:
+        estimates, driver = estimate_episode(episode, models, config)
+    finally:
+        fast_paths.ENABLED = True
     return EstimateResult.from_estimates(estimates, config, tolerance=Tolerance(*OLD["estimate"]["tolerance"]),
                                          robot=episode.robot_config(), skipped=driver.skipped,
                                          episode="episode.json")
@@ -125,8 +131,9 @@ def test_the_quaternions_are_the_estimate_to_1e_12(fresh_result):
         np.testing.assert_allclose(entry.ee_T_O.xyz, ee_T_O[:3, 3], rtol=0, atol=1e-12)
 
 
-def test_a_trial_record_reads_back_exactly_and_a_fresh_one_is_the_old_json():
+def test_a_trial_record_reads_back_exactly_and_a_fresh_one_is_the_old_json(monkeypatch):
     pytest.importorskip("pybullet")
+    monkeypatch.setattr(fast_paths, "ENABLED", False)  # the numpy references: the arithmetic of the old record
     from multiscope.experiments.runner import comparable
     from multiscope.experiments.trial import TrialSpec, run_trial
 

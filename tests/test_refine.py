@@ -102,6 +102,20 @@ def test_compiled_terms_match_the_numpy_terms(problem):
     assert active > 20  # forces outside a cone, so the cone rows and their derivative are compared too
 
 
+def test_the_compiled_seating_cost_is_the_numpy_rows_without_the_cones(problem):
+    """The seating's cost of every candidate contact (compiled) against point_residuals' squared rows."""
+    objects, observations, truth, config = problem
+    p = LineModel(objects, observations, config)
+    rng = np.random.default_rng(8)
+    poses = {arm: TRUTH[arm] + rng.uniform(-1, 1, 3) * [0.003, 0.003, np.deg2rad(3.0)] for arm in ARMS}
+    poke = rng.integers(0, 5, 4000)
+    points = truth.contact_points_W[poke] + rng.normal(size=(4000, 3)) * 0.004
+    got = p._partial_cost(poses, points, poke)
+    ref = np.sum(p.point_residuals(poses, points, poke, cones=False) ** 2, axis=1)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=0)
+    assert ref.min() < 10 < ref.max()
+
+
 def test_the_residual_memo_answers_for_the_point_asked_even_when_the_caller_reuses_its_array(problem):
     """The residuals and Jacobian share one evaluation per point: asking at another point, or at the same
     array changed in place (a solver's work buffer), must evaluate there, never return the last point's."""

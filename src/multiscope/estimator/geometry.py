@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multiscope.models.object_model import ObjectModel, SignedDistance
+from multiscope.estimator import fast_paths
 from multiscope.estimator.sample_grid import MAX_K, SampleGrid
 from multiscope.models.sampling import sharp_edge_samples
 from multiscope.models.sdf import HAVE_NUMBA
@@ -157,7 +158,7 @@ class ObjectGeometry:
             ``(beyond (n,), normal (n, 3))``: the smallest angle (rad, >= 0) by which the force
             leaves a nearby sample's (widened) cone, and that sample's outward normal.
         """
-        grid = self._sample_grid(radius) if k <= MAX_K else None
+        grid = self._sample_grid(radius) if k <= MAX_K and fast_paths.ENABLED else None
         if grid is not None:  # the compiled test (multiscope.estimator.sample_grid); the tree for the lonely
             points_O = np.atleast_2d(points_O)
             beyond, best = grid.cone_violation(points_O, inward_O, half_angle, k)

@@ -25,6 +25,7 @@ if HAVE_NUMBA:
     import numba
 
     from multiscope.estimator.sample_grid import cone_at, sample_excess
+    from multiscope.models.sdf import grid_box, grid_sample
 
     @numba.njit(nogil=True, cache=True)
     def _distance_and_derivative(table, origin, resolution, box_min, box_max, px, py, pz):  # pragma: no cover - compiled
@@ -117,3 +118,28 @@ if HAVE_NUMBA:
             sin = np.sqrt(max(1.0 - cos * cos, 1e-12))
             dcos = -((-s * fe0 - c * fe2) * n0 + (c * fe0 - s * fe2) * n2)
             jac[i, 6 + k, off + 2] = (-dcos / sin if active else 0.0) / angle_sigma[i]
+
+    @numba.njit(nogil=True, cache=True)
+    def arm_partial(pose, points_W, poke, E_R_W, E_t_W, line_point, line_basis, line_sigma, table, origin,
+                    resolution, surface_sigma, out):  # pragma: no cover - compiled
+        """``out[m] +=`` the squares of one arm's line (2) and surface rows (as ``LineModel.point_residuals``
+        without the cones) of candidate contacts ``points_W`` ``(N, 3)`` for pokes ``poke`` ``(N,)``."""
+        x_a, z_a, theta = pose[0], pose[1], pose[2]
+        c, s = np.cos(theta), np.sin(theta)
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
+        for m in range(points_W.shape[0]):
+            i = poke[m]
+            R = E_R_W[i]
+            p0, p1, p2 = points_W[m, 0], points_W[m, 1], points_W[m, 2]
+            w0, w1, w2 = p0 - E_t_W[i, 0], p1 - E_t_W[i, 1], p2 - E_t_W[i, 2]
+            r0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2 - x_a
+            r1 = R[1, 0] * w0 + R[1, 1] * w1 + R[1, 2] * w2
+            r2 = R[2, 0] * w0 + R[2, 1] * w1 + R[2, 2] * w2 - z_a
+            distance = grid_sample(table, origin, inv_h, hx, hy, hz, c * r0 - s * r2, r1, s * r0 + c * r2, False)[0]
+            total = 0.0
+            for r in range(2):
+                v = (line_basis[i, r, 0] * (p0 - line_point[i, 0]) + line_basis[i, r, 1] * (p1 - line_point[i, 1])
+                     + line_basis[i, r, 2] * (p2 - line_point[i, 2])) / line_sigma[i]
+                total += v * v
+            v = distance / surface_sigma
+            out[m] += total + v * v

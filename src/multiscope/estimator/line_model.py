@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from multiscope.arms import ARMS
+from multiscope.estimator import fast_paths
 from multiscope.estimator import losses as L
 from multiscope.estimator.geometry import NORMAL_RADIUS
 from multiscope.models.sdf import HAVE_NUMBA, GridSDF, signed_distance
@@ -27,7 +28,7 @@ from multiscope.transforms import pose2d_to_matrix, rot_y
 
 
 if HAVE_NUMBA:
-    from multiscope.estimator.line_kernel import arm_terms
+    from multiscope.estimator.line_kernel import arm_partial, arm_terms
 
 #: The nearest samples within the radius whose cones a contact may use (``ObjectGeometry.cone_violation``'s ``k``).
 CONE_NEIGHBOURS = 12
@@ -127,6 +128,8 @@ class LineModel:
     def _compiled_args(self) -> dict[str, tuple] | None:
         """arm -> the arguments :func:`multiscope.estimator.line_kernel.arm_terms` takes besides the point, or None
         where the compiled path does not apply (no numba, the smooth cone, an SDF that is not a grid)."""
+        if not fast_paths.ENABLED:
+            return None
         if "_kernel_args" not in self.__dict__:
             args = None
             if HAVE_NUMBA and self.config.refine_cone == "samples" and all(
@@ -263,6 +266,21 @@ class LineModel:
                 out[:, 6 + k] = beyond / self.angle_sigma[arm][poke]
         return out
 
+    def _partial_cost(self, poses: dict[str, np.ndarray], points_W: np.ndarray, poke: np.ndarray) -> np.ndarray:
+        """``(m,)`` the squared rows of :meth:`point_residuals` without the cones, summed (compiled where
+        :meth:`terms` is: the seating asks it for every surface sample of both objects at every poke)."""
+        compiled = self._compiled_args()
+        if compiled is None:
+            return np.sum(self.point_residuals(poses, points_W, poke, cones=False) ** 2, axis=1)
+        out = np.zeros(len(points_W))
+        points_W = np.ascontiguousarray(points_W, dtype=float)
+        poke = np.ascontiguousarray(poke, dtype=np.int64)
+        for arm in ARMS:
+            (E_R_W, E_t_W, _, line_point, line_basis, line_sigma, _, table, origin, resolution) = compiled[arm][:10]
+            arm_partial(np.ascontiguousarray(poses[arm], dtype=float), points_W, poke, E_R_W, E_t_W, line_point,
+                        line_basis, line_sigma, table, origin, resolution, float(self.config.refine_surface_sigma), out)
+        return out
+
     def seated_contacts(self, poses: dict[str, np.ndarray], which: np.ndarray | None = None,
                         contacts: np.ndarray | None = None, shortlist: int = 48) -> np.ndarray:
         """Each poke's contact (W) at the surface sample of either object, under ``poses``, that best explains it.
@@ -291,7 +309,7 @@ class LineModel:
         points = np.concatenate(per_poke, axis=1)  # (len(pokes), M, 3)
         m = points.shape[1]
         poke_of = np.repeat(pokes, m)
-        partial = np.sum(self.point_residuals(poses, points.reshape(-1, 3), poke_of, cones=False) ** 2, axis=1)
+        partial = self._partial_cost(poses, points.reshape(-1, 3), poke_of)
         k = min(shortlist, m)
         short = np.argpartition(partial.reshape(len(pokes), m), k - 1, axis=1)[:, :k]  # (len(pokes), k)
         chosen = points[np.arange(len(pokes))[:, None], short].reshape(-1, 3)

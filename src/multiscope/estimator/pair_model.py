@@ -22,6 +22,7 @@ import numpy as np
 
 from multiscope.arms import ARMS
 from multiscope.estimator import cpfgrasp as cpf
+from multiscope.estimator import fast_paths
 from multiscope.estimator import losses as L
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.estimator.filter_state import Consistency, MemoryEntry, ObjectSetup, timed
@@ -177,7 +178,7 @@ class PairModel:
         # Cheap losses for every tool x probe combination.
         cheap = np.zeros((n, n))
         sums = None
-        if c.losses.contact or c.losses.force:  # both in one compiled pass (None without numba)
+        if (c.losses.contact or c.losses.force) and fast_paths.ENABLED:  # both in one compiled pass (None without numba)
             sums = pair_sums(tops["tool"][0], tops["tool"][1], tops["tool"][2],
                              tops["probe"][0], tops["probe"][1], tops["probe"][2])
         if c.losses.contact:
