@@ -65,7 +65,7 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="fewer steps for the baseline")
     args = p.parse_args()
 
-    run_trial(TrialSpec(tool="wrench", seed=0, actions=1), EstimatorConfig(scope_steps=2))  # warm caches
+    run_trial(TrialSpec(tool="wrench", seed=0, actions=2), EstimatorConfig(scope_steps=2))  # warm caches (every kernel)
     default = time_trial(EstimatorConfig(seed=0))
     print(f"default settings: 5-poke wrench trial, aim estimate, {default['total_s']:.2f} s "
           f"(planning and simulation {default['simulate_s']:.2f} s, estimation {default['estimate_s']:.2f} s "

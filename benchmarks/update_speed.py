@@ -66,7 +66,8 @@ def worker() -> None:
     from multiscope.estimator.config import EstimatorConfig
     from multiscope.experiments.trial import TrialSpec, run_trial
 
-    run_trial(TrialSpec(tool="wrench", seed=0, actions=1), EstimatorConfig(scope_steps=2))  # warm numba caches
+    # Two pokes, so that every compiled kernel (the joint search's too) is built or loaded before the timing.
+    run_trial(TrialSpec(tool="wrench", seed=0, actions=2), EstimatorConfig(scope_steps=2))
     print(json.dumps({"ready": True}), flush=True)
     for line in sys.stdin:
         job = json.loads(line)

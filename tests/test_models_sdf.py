@@ -163,6 +163,35 @@ def test_placed_summary_matches_the_placed_points_distances(n, monkeypatch):
     np.testing.assert_array_equal(inside_np, inside)
 
 
+@pytest.mark.parametrize("n", [3, 400])
+def test_the_inside_summary_reads_only_cells_with_a_corner_inside_and_gives_the_same(n, monkeypatch):
+    """placed_inside_summary (the grasp rule's query) against placed_distance_summary: the least distance
+    where a point is inside (else 0) and the inside count, for point sets placed inside, across and far
+    outside the grid; and the cells it reads are those with a negative corner."""
+    from multiscope.models.sdf import placed_distance_summary, placed_inside_summary
+    from multiscope.transforms import rot_y
+
+    monkeypatch.setattr("multiscope.models.sdf.WORKERS", 2)
+    model = load_model("wrench")
+    sdf = model.sdf
+    cells = sdf.inside_cells
+    neg = sdf.table[..., 0] < 0
+    i, j, m = 10, 14, 90
+    assert cells[i, j, m] == neg[i:i + 2, j:j + 2, m:m + 2].any()
+    assert 0 < cells.mean() < 0.5
+    rng = np.random.default_rng(4)
+    points = model.surface_points[rng.choice(len(model.surface_points), 300, replace=False)]
+    points = points + rng.normal(scale=3e-3, size=points.shape)
+    R = rot_y(rng.uniform(-0.4, 0.4, n))
+    t = rng.uniform(-0.01, 0.01, (n, 3))
+    t[: n // 3] += [0.0, 0.0, 0.5]  # a third placed off the grid: none inside
+    least, inside = placed_distance_summary(sdf, R, t, points)
+    got_least, got_inside = placed_inside_summary(sdf, R, t, points)
+    np.testing.assert_array_equal(got_inside, inside)
+    np.testing.assert_array_equal(got_least, np.minimum(least, 0.0))
+    assert (least[: n // 3] > 0).all() and (inside[n // 3:] > 0).all()
+
+
 def test_multiscope_threads_sets_the_split_and_a_bad_value_is_warned_about(monkeypatch):
     import os
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from functools import cached_property
 
 import numpy as np
 import trimesh
@@ -169,6 +170,33 @@ try:  # numba is a dependency; the fallback keeps the package importable without
             least[k] = low
             inside[k] = count
 
+    @numba.njit(nogil=True, cache=True)
+    def _inside_kernel(table, cells, origin, resolution, R, t, points, lo, hi, least, inside):  # pragma: no cover - compiled
+        # _placed_kernel for what lies inside only: a point outside the grid box, or in a cell with no corner
+        # inside (cells[i, j, m] == 0: every weight and node >= 0), has distance >= 0 and is not read.
+        # least[k] is the least distance where some point is inside (the same value), else 0.
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
+        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
+        for k in range(lo, hi):
+            Rk, tk = R[k], t[k]
+            low = 0.0
+            count = 0
+            for j in range(points.shape[0]):
+                a, b, c = points[j, 0], points[j, 1], points[j, 2]
+                px = Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0]
+                py = Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1]
+                pz = Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2]
+                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+                if qx != px or qy != py or qz != pz or cells[i, jj, m] == 0:
+                    continue
+                v0 = grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, False)[0]
+                if v0 < low:
+                    low = v0
+                if v0 < 0.0:
+                    count += 1
+            least[k] = low
+            inside[k] = count
+
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
@@ -279,6 +307,27 @@ def placed_distance_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarra
     least, inside = np.empty(n), np.empty(n, dtype=np.int64)
     run_split(_placed_kernel, (sdf.table, sdf.origin, sdf.resolution, R, t, points), n, (least, inside),
               WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
+    return least, inside
+
+
+def placed_inside_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`placed_distance_summary` for what lies inside: ``min(least signed distance, 0)`` ``(n,)`` (m) and how
+    many points lie inside ``(n,)``, the same values where a point is inside.
+
+    The grasp rule's question (how deep a finger is in the object, how much of the pads it covers): for a
+    :class:`GridSDF` only the points in grid cells with a corner inside are read, which the fingers of a
+    valid grasp almost never are.
+    """
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if not (HAVE_NUMBA and isinstance(sdf, GridSDF)):
+        least, inside = placed_distance_summary(sdf, R, t, points)
+        return np.minimum(least, 0.0), inside
+    n = len(R)
+    least, inside = np.empty(n), np.empty(n, dtype=np.int64)
+    run_split(_inside_kernel, (sdf.table, sdf.inside_cells, sdf.origin, sdf.resolution, R, t, points), n,
+              (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
 
 
@@ -403,6 +452,18 @@ class GridSDF:
         others = np.stack([w[..., 1] * w[..., 2], w[..., 0] * w[..., 2], w[..., 0] * w[..., 1]], axis=2)
         deriv = np.einsum("nc,nca->na", node, _CORNER_SIGNS[None] * others)
         return value, deriv / self.resolution
+
+    @cached_property
+    def inside_cells(self) -> np.ndarray:
+        """``(nx - 1, ny - 1, nz - 1)`` uint8: 1 for a grid cell with a corner node inside (distance < 0), where
+        the interpolated distance may be negative; 0 where it cannot be."""
+        neg = self.table[..., 0] < 0
+        out = np.zeros(tuple(d - 1 for d in neg.shape), dtype=bool)
+        for di in (0, 1):
+            for dj in (0, 1):
+                for dm in (0, 1):
+                    out |= neg[di:neg.shape[0] - 1 + di, dj:neg.shape[1] - 1 + dj, dm:neg.shape[2] - 1 + dm]
+        return out.astype(np.uint8)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Plain arrays for the cache (see :func:`from_arrays`)."""

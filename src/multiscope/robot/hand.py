@@ -165,14 +165,14 @@ class GraspRule:
         return pad_points_E(self.pad_grid)
 
     def _placed(self, poses: np.ndarray, points_E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hand points ``points_E`` in each object's frame at ``poses`` ``(n, 3)``: their least signed distance
-        ``(n,)`` and how many lie inside the object ``(n,)``."""
-        from multiscope.models.sdf import placed_distance_summary  # here: multiscope.models imports this module
+        """Hand points ``points_E`` in each object's frame at ``poses`` ``(n, 3)``: their least signed distance,
+        or 0 where none is inside, ``(n,)``, and how many lie inside the object ``(n,)``."""
+        from multiscope.models.sdf import placed_inside_summary  # here: multiscope.models imports this module
 
         E_T_O = pose2d_to_matrix(poses)
         R, t = E_T_O[:, :3, :3], E_T_O[:, :3, 3]
         R_T = np.swapaxes(R, 1, 2)  # p_O = R^T (p_E - t)
-        return placed_distance_summary(self.sdf, R_T, -np.einsum("kij,kj->ki", R_T, t), points_E)
+        return placed_inside_summary(self.sdf, R_T, -np.einsum("kij,kj->ki", R_T, t), points_E)
 
     #: Poses whose answers are kept; past it the store starts again (a search's thousands of one-off candidates).
     REMEMBERED = 20000
