@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from multiscope.models.object_model import SignedDistance
+from multiscope.models.sdf import signed_distance
 from multiscope.transforms import invert, transform_points
 
 
@@ -49,7 +50,7 @@ def penetration_counts(points_A_O: np.ndarray, O_T_A_in_B: np.ndarray, sdf_B: Si
         ``(P,)`` integer counts.
     """
     points_B = transform_points(O_T_A_in_B, points_A_O)
-    dist, _ = sdf_B(points_B.reshape(-1, 3))
+    dist = signed_distance(sdf_B, points_B.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
     return (dist.reshape(points_B.shape[:2]) < -depth).sum(axis=1)
 
 
@@ -79,7 +80,7 @@ def memory_loss(cloud_E: np.ndarray, cloud_weights: np.ndarray, E_T_O: np.ndarra
     if len(cloud_E) == 0:
         return np.zeros(n)
     points_O = transform_points(invert(E_T_O), np.broadcast_to(cloud_E, (n,) + cloud_E.shape))
-    dist, _ = sdf(points_O.reshape(-1, 3))
+    dist = signed_distance(sdf, points_O.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
     return np.abs(dist.reshape(n, -1)) @ cloud_weights
 
 
@@ -136,7 +137,7 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
     points_E = r0_E + u[..., None] * d_E  # (n, L, 3)
     O_T_E = invert(E_T_O)
     points_O = transform_points(O_T_E, points_E)
-    dist, _ = sdf(points_O.reshape(-1, 3))
+    dist = signed_distance(sdf, points_O.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
     dist = dist.reshape(n, n_samples) - inflate
     crossing = (dist[:, :-1] >= 0) & (dist[:, 1:] < 0)
     hit = crossing.any(axis=1) & (miss2 < radius**2)

@@ -34,7 +34,7 @@ _MIN_PER_THREAD = 64
 if HAVE_NUMBA:
     import numba
 
-    from multiscope.models.sdf import grid_box, grid_sample
+    from multiscope.models.sdf import grid_box, grid_cell, grid_sample
 
     @numba.njit(nogil=True, cache=True)
     def _affine(M, v, x0, x1, x2):  # pragma: no cover - compiled
@@ -239,13 +239,19 @@ if HAVE_NUMBA:
 
 
     @numba.njit(nogil=True, cache=True)
-    def _penetration_kernel(points, G, g, tolerance, table, origin, h, lo, hi, out):  # pragma: no cover - compiled
-        """For candidates ``lo:hi``: ``out[k] += sum over points of max(depth - tolerance, 0) / tolerance``."""
+    def _penetration_kernel(points, G, g, tolerance, table, cells, origin, h, lo, hi, out):  # pragma: no cover - compiled
+        """For candidates ``lo:hi``: ``out[k] += sum over points of max(depth - tolerance, 0) / tolerance``.
+        A point outside the grid box, or in a cell with no corner inside (``cells``, ``GridSDF.inside_cells``),
+        is at distance >= 0 and adds nothing: it is not read."""
         inv_h, hx, hy, hz = grid_box(table, origin, h)
+        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
         for k in range(lo, hi):
             total = 0.0
             for j in range(points.shape[0]):
                 x0, x1, x2 = _affine(G[k], g[k], points[j, 0], points[j, 1], points[j, 2])
+                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, x0, x1, x2)
+                if qx != x0 or qy != x1 or qz != x2 or cells[i, jj, m] == 0:
+                    continue
                 depth = -grid_sample(table, origin, inv_h, hx, hy, hz, x0, x1, x2, False)[0]
                 if depth > tolerance:
                     total += depth - tolerance
@@ -298,5 +304,5 @@ def add_penetration(out, points, G, g, *, tolerance: float, tool_sdf: GridSDF) -
     (:meth:`~multiscope.estimator.joint_search.PokeProfile.penetration`, one poke)."""
     f = np.ascontiguousarray
     args = (f(points, dtype=float), f(G, dtype=float), f(g, dtype=float), float(tolerance),
-            tool_sdf.table, tool_sdf.origin, tool_sdf.resolution)
+            tool_sdf.table, tool_sdf.inside_cells, tool_sdf.origin, tool_sdf.resolution)
     _split(_penetration_kernel, args, len(G), (out,))
