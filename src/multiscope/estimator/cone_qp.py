@@ -46,11 +46,11 @@ from __future__ import annotations
 import os
 import threading
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from multiscope.models.sdf import run_split
 from multiscope.threads import threads_from_environment
 
 __all__ = [
@@ -664,14 +664,9 @@ def _solve_numba(kernel, pts, gens, gamma, W, chunk_size, workers, alpha, force,
     outs = (alpha, force, wrench, loss)
     n_workers = threads_from_environment(os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n_workers = max(1, min(n_workers, N // chunk_size))
-    if n_workers == 1:
-        kernel(*args, 0, N, *outs)
-    else:
-        bounds = np.linspace(0, N, n_workers + 1).astype(int)
-        with ThreadPoolExecutor(max_workers=n_workers) as pool:
-            futures = [pool.submit(kernel, *args, int(lo), int(hi), *outs) for lo, hi in zip(bounds[:-1], bounds[1:])]
-            for fut in futures:
-                fut.result()
+    # The process's thread pool (multiscope.models.sdf.thread_pool), not a new one a call: CPFGrasp solves
+    # thousands of problems at every SCOPE step, and starting threads cost a third of the solve.
+    run_split(kernel, args, N, outs, n_workers)
     bad = np.isnan(loss)
     if bad.any():
         raise ValueError(
