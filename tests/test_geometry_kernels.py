@@ -276,3 +276,7 @@ def test_cone_violation_compiled_and_by_tree_equal_the_k_nearest_form(name, k):
                             geo.cone_violation_by_tree(points, forces, 0.4, k=k)):
         np.testing.assert_allclose(beyond[~tie], ref_beyond[~tie], rtol=0, atol=1e-12)
         assert np.any(normals != ref_normals, axis=1).mean() < 0.005
+    # Far off the surface (beyond the grid's rings of cells: the kd-tree's nearest sample).
+    far = geo.points_O[idx[:200]] + rng.normal(size=(200, 3)) * 0.03
+    np.testing.assert_allclose(geo.cone_violation(far, forces[:200], 0.4, k=k)[0],
+                               _cone_violation_k_nearest(geo, far, forces[:200], 0.4, k=k)[0], rtol=0, atol=1e-12)

@@ -24,7 +24,7 @@ from multiscope.models.sdf import HAVE_NUMBA
 if HAVE_NUMBA:
     import numba
 
-    from multiscope.estimator.sample_grid import cone_at, sample_excess
+    from multiscope.estimator.sample_grid import LONELY_RINGS, cone_at, nearest_sample, sample_excess
     from multiscope.models.sdf import grid_box, grid_sample
 
     @numba.njit(nogil=True, cache=True)
@@ -83,13 +83,16 @@ if HAVE_NUMBA:
             distance, g0, g1, g2 = _distance_and_derivative(table, origin, resolution, box_min, box_max, o0, o1, o2)
             beyond, chosen = cone_at(samples, normals, extra, g_origin, inv_cell, dims, starts, items, radius,
                                      o0, o1, o2, f0, f1, f2, half_angle, near_d, near_i)
-            if chosen < 0:  # none within the radius: the nearest sample
+            if chosen < 0:  # none within the radius: the nearest sample (in the grid's rings, else by a scan)
+                chosen = nearest_sample(samples, g_origin, inv_cell, dims, starts, items, o0, o1, o2, LONELY_RINGS)
+            if chosen < 0:
                 best = np.inf
                 for j in range(samples.shape[0]):
                     dx, dy, dz = o0 - samples[j, 0], o1 - samples[j, 1], o2 - samples[j, 2]
                     d = dx * dx + dy * dy + dz * dz
                     if d < best:
                         best, chosen = d, j
+            if beyond == np.inf:
                 beyond = sample_excess(normals, extra, chosen, f0, f1, f2, half_angle)
             for r in range(2):
                 res[i, 2 * k + r] = (line_basis[i, r, 0] * (contacts[i, 0] - line_point[i, 0])

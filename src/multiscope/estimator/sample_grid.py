@@ -28,6 +28,8 @@ from multiscope.models.sdf import HAVE_NUMBA, run_split
 _MIN_PER_THREAD = 512
 #: The most nearby samples a contact's test keeps (the kd-tree path's ``k`` may not be larger).
 MAX_K = 64
+#: Rings of cells searched for the nearest sample of a contact with none within the radius; beyond, the kd-tree.
+LONELY_RINGS = 8
 
 if HAVE_NUMBA:
     import numba
@@ -79,6 +81,42 @@ if HAVE_NUMBA:
         return least, chosen
 
     @numba.njit(nogil=True, cache=True)
+    def nearest_sample(samples, origin, inv_cell, dims, starts, items, qx, qy, qz, max_ring):  # pragma: no cover - compiled
+        """The sample nearest ``q``, searched ring of cells by ring (Chebyshev distance 0, 1, 2, ... from ``q``'s
+        cell, which may lie outside the grid) until no nearer one can lie further out; -1 if none is found
+        within ``max_ring`` rings (the caller then asks the kd-tree)."""
+        nx, ny, nz = dims[0], dims[1], dims[2]
+        gx = (qx - origin[0]) * inv_cell
+        gy = (qy - origin[1]) * inv_cell
+        gz = (qz - origin[2]) * inv_cell
+        far = max_ring + 2.0
+        if not (-far < gx < nx + far and -far < gy < ny + far and -far < gz < nz + far):
+            return -1
+        cx, cy, cz = int(np.floor(gx)), int(np.floor(gy)), int(np.floor(gz))
+        cell = 1.0 / inv_cell
+        best_d2 = np.inf
+        best = -1
+        for ring in range(max_ring + 1):
+            for ax in range(max(cx - ring, 0), min(cx + ring + 1, nx)):
+                for ay in range(max(cy - ring, 0), min(cy + ring + 1, ny)):
+                    for az in range(max(cz - ring, 0), min(cz + ring + 1, nz)):
+                        if max(abs(ax - cx), abs(ay - cy), abs(az - cz)) != ring:
+                            continue  # the ring's shell only
+                        c = (ax * ny + ay) * nz + az
+                        for s in range(starts[c], starts[c + 1]):
+                            j = items[s]
+                            dx = qx - samples[j, 0]
+                            dy = qy - samples[j, 1]
+                            dz = qz - samples[j, 2]
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if d2 < best_d2:
+                                best_d2, best = d2, j
+            # Every sample in ring + 1 or beyond is at least ring cells away from q.
+            if best >= 0 and np.sqrt(best_d2) <= ring * cell:
+                return best
+        return -1
+
+    @numba.njit(nogil=True, cache=True)
     def sample_excess(normals, extra, j, fx, fy, fz, half_angle):  # pragma: no cover - compiled
         """How far (rad, >= 0) the inward force ``f`` leaves sample ``j``'s (widened) cone."""
         cos = -(normals[j, 0] * fx + normals[j, 1] * fy + normals[j, 2] * fz)
@@ -92,9 +130,14 @@ if HAVE_NUMBA:
         near_d = np.empty(k)
         near_i = np.empty(k, dtype=np.int64)
         for i in range(lo, hi):
+            qx, qy, qz, fx, fy, fz = query[i, 0], query[i, 1], query[i, 2], inward[i, 0], inward[i, 1], inward[i, 2]
             beyond[i], best[i] = cone_at(samples, normals, extra, origin, inv_cell, dims, starts, items, radius,
-                                         query[i, 0], query[i, 1], query[i, 2], inward[i, 0], inward[i, 1],
-                                         inward[i, 2], half_angle, near_d, near_i)
+                                         qx, qy, qz, fx, fy, fz, half_angle, near_d, near_i)
+            if best[i] < 0:  # none within the radius: the nearest sample's cone (or -1, for the kd-tree)
+                j = nearest_sample(samples, origin, inv_cell, dims, starts, items, qx, qy, qz, LONELY_RINGS)
+                if j >= 0:
+                    best[i] = j
+                    beyond[i] = sample_excess(normals, extra, j, fx, fy, fz, half_angle)
 
 
 class SampleGrid:
@@ -122,7 +165,8 @@ class SampleGrid:
     def cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
                        k: int) -> tuple[np.ndarray, np.ndarray]:
         """``(beyond (n,), chosen sample (n,))``: the least excess (rad) over the nearest ``k`` samples within the
-        radius, and that sample (-1 where none is within it: beyond is then inf)."""
+        radius, and that sample; where none is within it, the nearest sample's, found in the grid when it lies
+        within :data:`LONELY_RINGS` cells (else -1, and beyond inf: the caller asks the kd-tree)."""
         query = np.ascontiguousarray(points_O, dtype=float).reshape(-1, 3)
         inward = np.ascontiguousarray(inward_O, dtype=float).reshape(-1, 3)
         n = len(query)
