@@ -150,45 +150,27 @@ try:  # numba is a dependency; the fallback keeps the package importable without
                                       False)[0]
 
     @numba.njit(nogil=True, cache=True)
-    def _placed_kernel(table, origin, resolution, R, t, points, lo, hi, least, inside):  # pragma: no cover - compiled
+    def _placed_kernel(table, cells, inside_only, origin, resolution, R, t, points, lo, hi, least,
+                       inside):  # pragma: no cover - compiled
         # For poses lo:hi, the points placed at R[k] p + t[k]: their least distance and how many lie inside
-        # (distance < 0). _distance_kernel's arithmetic, point for point.
-        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
-        for k in range(lo, hi):
-            Rk, tk = R[k], t[k]
-            low = np.inf
-            count = 0
-            for j in range(points.shape[0]):
-                a, b, c = points[j, 0], points[j, 1], points[j, 2]
-                v0 = grid_sample(table, origin, inv_h, hx, hy, hz, Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0],
-                                 Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1],
-                                 Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2], False)[0]
-                if v0 < low:
-                    low = v0
-                if v0 < 0.0:
-                    count += 1
-            least[k] = low
-            inside[k] = count
-
-    @numba.njit(nogil=True, cache=True)
-    def _inside_kernel(table, cells, origin, resolution, R, t, points, lo, hi, least, inside):  # pragma: no cover - compiled
-        # _placed_kernel for what lies inside only: a point outside the grid box, or in a cell with no corner
-        # inside (cells[i, j, m] == 0: every weight and node >= 0), has distance >= 0 and is not read.
-        # least[k] is the least distance where some point is inside (the same value), else 0.
+        # (distance < 0). _distance_kernel's arithmetic, point for point. With inside_only, a point outside the
+        # grid box, or in a cell with no corner inside (cells[i, j, m] == 0: every weight and node >= 0), has
+        # distance >= 0 and is not read, and least[k] is the least distance where a point is inside, else 0.
         inv_h, hx, hy, hz = grid_box(table, origin, resolution)
         nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
         for k in range(lo, hi):
             Rk, tk = R[k], t[k]
-            low = 0.0
+            low = 0.0 if inside_only else np.inf
             count = 0
             for j in range(points.shape[0]):
                 a, b, c = points[j, 0], points[j, 1], points[j, 2]
                 px = Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0]
                 py = Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1]
                 pz = Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2]
-                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
-                if qx != px or qy != py or qz != pz or cells[i, jj, m] == 0:
-                    continue
+                if inside_only:
+                    qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+                    if qx != px or qy != py or qz != pz or cells[i, jj, m] == 0:
+                        continue
                 v0 = grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, False)[0]
                 if v0 < low:
                     low = v0
@@ -305,8 +287,8 @@ def placed_distance_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarra
         distance = signed_distance(sdf, placed.reshape(-1, 3)).reshape(n, -1)
         return distance.min(axis=1), np.count_nonzero(distance < 0, axis=1)
     least, inside = np.empty(n), np.empty(n, dtype=np.int64)
-    run_split(_placed_kernel, (sdf.table, sdf.origin, sdf.resolution, R, t, points), n, (least, inside),
-              WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
+    run_split(_placed_kernel, (sdf.table, sdf.inside_cells, False, sdf.origin, sdf.resolution, R, t, points), n,
+              (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
 
 
@@ -326,7 +308,7 @@ def placed_inside_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarray)
         return np.minimum(least, 0.0), inside
     n = len(R)
     least, inside = np.empty(n), np.empty(n, dtype=np.int64)
-    run_split(_inside_kernel, (sdf.table, sdf.inside_cells, sdf.origin, sdf.resolution, R, t, points), n,
+    run_split(_placed_kernel, (sdf.table, sdf.inside_cells, True, sdf.origin, sdf.resolution, R, t, points), n,
               (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
 
