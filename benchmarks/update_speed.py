@@ -1,9 +1,9 @@
 """Seconds per estimator update, this tree against a baseline commit, measured in the same run.
 
-    python benchmarks/update_speed.py [--trials N] [--noise 0.0] [--baseline-rev REV]
+    python benchmarks/update_speed.py [--trials N] [--noise 0.0] [--baseline-rev REV] [--config FILE]
 
 Runs N honest 5-poke wrench trials (``TrialSpec(tool="wrench", seed=s, random_offset=True,
-noise=...)`` with ``EstimatorConfig(seed=s)``, s = 0..N-1) twice: with this tree's ``src`` and
+noise=...)`` with ``EstimatorConfig(seed=s)``, or FILE's configuration with seed s, s = 0..N-1) twice: with this tree's ``src`` and
 with ``REV``'s (exported by ``git archive`` into a temporary folder; default: the merge-base
 of HEAD and ``main``). Each variant lives in its own worker process (numba caches warmed by
 one short trial first); the two alternate trial by trial, one at a time, so load on the
@@ -59,12 +59,16 @@ def _differences(a, b, path: str = ""):
         yield path, None
 
 
-def worker() -> None:
-    """Read ``{"seed": s, "noise": n}`` lines, run each trial, answer one JSON line each."""
+def worker(config_path: str | None = None) -> None:
+    """Read ``{"seed": s, "noise": n}`` lines, run each trial, answer one JSON line each (the estimator's
+    defaults, or the configuration file ``config_path`` with the trial's seed)."""
+    import dataclasses
     import resource
 
-    from multiscope.estimator.config import EstimatorConfig
+    from multiscope.estimator.config import EstimatorConfig, load_config
     from multiscope.experiments.trial import TrialSpec, run_trial
+
+    base = load_config(config_path) if config_path else EstimatorConfig()
 
     # Two pokes, so that every compiled kernel (the joint search's too) is built or loaded before the timing.
     run_trial(TrialSpec(tool="wrench", seed=0, actions=2), EstimatorConfig(scope_steps=2))
@@ -72,7 +76,7 @@ def worker() -> None:
     for line in sys.stdin:
         job = json.loads(line)
         record = run_trial(TrialSpec(tool="wrench", seed=job["seed"], random_offset=True, noise=job["noise"]),
-                           EstimatorConfig(seed=job["seed"]))
+                           dataclasses.replace(base, seed=job["seed"]))
         record = json.loads(json.dumps(record, default=str))
         stages: dict[str, float] = {}
         for step in record["steps"]:
@@ -93,10 +97,10 @@ def _baseline_src(rev: str, into: Path) -> Path:
     return into / "src"
 
 
-def _start(src: Path) -> subprocess.Popen:
+def _start(src: Path, config: str | None) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(src)}
-    proc = subprocess.Popen([sys.executable, __file__, "--worker"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            text=True, env=env, cwd=str(ROOT))
+    argv = [sys.executable, __file__, "--worker"] + (["--config", str(Path(config).resolve())] if config else [])
+    proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
     assert json.loads(proc.stdout.readline())["ready"]
     return proc
 
@@ -123,15 +127,17 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=3, help="wrench trials (seeds 0..N-1) per variant")
     p.add_argument("--noise", type=float, default=0.0, help="sensor noise of the trials (fraction)")
     p.add_argument("--baseline-rev", default=None, help="the baseline commit (default: merge-base of HEAD and main)")
+    p.add_argument("--config", default=None, help="an estimator configuration file for both variants (default: the defaults)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
-        worker()
+        worker(args.config)
         return
     rev = args.baseline_rev or subprocess.run(["git", "-C", str(ROOT), "merge-base", "HEAD", "main"], check=True,
                                               capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory(prefix="update-speed-") as tmp:
-        variants = {"new": _start(ROOT / "src"), "baseline": _start(_baseline_src(rev, Path(tmp)))}
+        variants = {"new": _start(ROOT / "src", args.config),
+                    "baseline": _start(_baseline_src(rev, Path(tmp)), args.config)}
         results = {name: [] for name in variants}
         for seed in range(args.trials):
             order = list(variants) if seed % 2 == 0 else list(variants)[::-1]
@@ -143,7 +149,8 @@ def main() -> None:
         for proc in variants.values():
             proc.stdin.close()
             proc.wait()
-    print(f"{args.trials} wrench trials at noise {args.noise}, baseline {rev[:10]}:")
+    print(f"{args.trials} wrench trials at noise {args.noise}, baseline {rev[:10]}, "
+          f"configuration {args.config or 'the defaults'}:")
     summary = {}
     for name, runs in results.items():
         updates = [s for run in runs for s in run["updates_s"]]
