@@ -114,7 +114,6 @@ if HAVE_NUMBA:
         line_cost = np.empty(P)
         scratch = np.empty(P)
         near = np.empty(n_line, dtype=np.int64)
-        score = np.empty(n_line)
         best = np.empty(n_contact, dtype=np.int64)
         least = np.empty(n_contact)
         slid = np.empty((n_contact, 3))
@@ -166,26 +165,28 @@ if HAVE_NUMBA:
             # 2. The tool's surface at them; the best n_contact slid by one linear step. A sample whose line
             # cost alone is above the n_contact-th best score so far cannot be among the best (the surface
             # adds a square): its score is left infinite and its surface not read (the same choice, to the bit).
+            # The n_contact least scores are kept in order as they come (a later equal score after an earlier
+            # one, and not in at all when the list is full): the shortlist a selection over all of them in
+            # sample order gives, ties included.
             kept = 0
             for j in range(n_line):
                 p = near[j]
                 if kept == n_contact and line_cost[p] > least[n_contact - 1]:
-                    score[j] = np.inf
                     continue
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
                 x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
                 dist = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
                 value = line_cost[p] + (dist / sigma_s) ** 2
-                score[j] = value
-                if kept < n_contact or value < least[n_contact - 1]:  # the n_contact least so far, in order
+                if kept < n_contact or value < least[n_contact - 1]:
                     m = kept if kept < n_contact else n_contact - 1
                     while m > 0 and least[m - 1] > value:
                         least[m] = least[m - 1]
+                        best[m] = best[m - 1]
                         m -= 1
                     least[m] = value
+                    best[m] = j
                     if kept < n_contact:
                         kept += 1
-            _smallest(score, n_contact, best)
             for j in range(n_contact):
                 p = near[best[j]]
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
