@@ -32,6 +32,7 @@ SHIPPED = {
     "paper_delta_c_20.yaml": {"n_opp_search": 60, "delta_c": 20.0, "memory_mode": "cloud", "refine": False,
                               "joint_search": False},
     "particles_120.yaml": {"n_opp": 120, "n_opp_search": 320, "n_pairs_scored": 512},
+    "search_lite.yaml": {"joint_search_candidates": 200, "joint_search_iterations": 10},
     "smooth_cone.yaml": {"refine_cone": "smooth"},
     "tempered.yaml": {"resample_temperature": 10.0},
     "tempered_smooth_cone.yaml": {"resample_temperature": 10.0, "refine_cone": "smooth"},
