@@ -72,6 +72,17 @@ _CONFIGURED = object()
 MAX_CONE_HALF_ANGLE = np.deg2rad(80.0)
 
 
+def cone_mu(geometry: ObjectGeometry, mu: float) -> np.ndarray | None:
+    """``(M,)`` each surface sample's friction coefficient: ``mu`` with the cone widened by the sample's
+    ``cone_extra`` (a sharp edge's), capped at :data:`MAX_CONE_HALF_ANGLE`; None where no sample is widened.
+    Computed once per geometry and ``mu`` (CPFGrasp asks at every step, for thousands of CLPs)."""
+    store = geometry.__dict__.setdefault("_cone_mu", {})
+    if mu not in store:
+        extra = geometry.cone_extra
+        store[mu] = np.tan(np.minimum(np.arctan(mu) + extra, MAX_CONE_HALF_ANGLE)) if extra.any() else None
+    return store[mu]
+
+
 def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wrench_E: np.ndarray,
                whitening: np.ndarray, config: EstimatorConfig, friction_sigma=_CONFIGURED) -> ClpState:
     """Evaluate the measurement model at the CLPs ``idx`` ``(n, C)`` under poses ``E_T_O`` ``(n, 4, 4)``.
@@ -85,8 +96,8 @@ def score_clps(geometry: ObjectGeometry, E_T_O: np.ndarray, idx: np.ndarray, wre
     points_E = transform_points(E_T_O, geometry.points_O[idx])
     inward_E = -rotate_vectors(E_T_O, geometry.normals_O[idx])
     # On a sharp edge the normal is anywhere between its faces': the cone widens by half their angle.
-    extra = geometry.cone_extra[idx].reshape(-1)
-    mu = np.tan(np.minimum(np.arctan(config.mu) + extra, MAX_CONE_HALF_ANGLE)) if extra.any() else config.mu
+    widened = cone_mu(geometry, config.mu)
+    mu = widened[idx].reshape(-1) if widened is not None and geometry.cone_extra[idx].any() else config.mu
     generators = friction_cone_generators(inward_E.reshape(-1, 3), mu, config.n_fc)
     solution = solve_contact_wrench(points_E.reshape(-1, 3), generators, wrench_E, whitening)
     loss = solution.loss.reshape(n, c)
