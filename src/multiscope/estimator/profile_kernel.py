@@ -34,6 +34,7 @@ _MIN_PER_THREAD = 64
 if HAVE_NUMBA:
     import numba
 
+    from multiscope.estimator.sample_grid import keep_least
     from multiscope.models.sdf import grid_box, grid_cell, grid_sample
 
     @numba.njit(nogil=True, cache=True)
@@ -176,17 +177,7 @@ if HAVE_NUMBA:
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
                 x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
                 dist = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
-                value = line_cost[p] + (dist / sigma_s) ** 2
-                if kept < n_contact or value < least[n_contact - 1]:
-                    m = kept if kept < n_contact else n_contact - 1
-                    while m > 0 and least[m - 1] > value:
-                        least[m] = least[m - 1]
-                        best[m] = best[m - 1]
-                        m -= 1
-                    least[m] = value
-                    best[m] = j
-                    if kept < n_contact:
-                        kept += 1
+                kept = keep_least(least, best, kept, line_cost[p] + (dist / sigma_s) ** 2, j)
             for j in range(n_contact):
                 p = near[best[j]]
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])

@@ -35,6 +35,23 @@ if HAVE_NUMBA:
     import numba
 
     @numba.njit(nogil=True, cache=True)
+    def keep_least(values, indices, count, value, index):  # pragma: no cover - compiled
+        """Offer ``(value, index)`` to the ``count`` least values kept in ``values``, ``indices`` (ascending, at
+        most their length): a later equal value goes after an earlier one, and none goes in when the list is
+        full and it is not below the largest. Returns the new count."""
+        k = values.shape[0]
+        if count == k and not value < values[k - 1]:
+            return count
+        m = count if count < k else k - 1
+        while m > 0 and values[m - 1] > value:
+            values[m] = values[m - 1]
+            indices[m] = indices[m - 1]
+            m -= 1
+        values[m] = value
+        indices[m] = index
+        return count + 1 if count < k else count
+
+    @numba.njit(nogil=True, cache=True)
     def cone_at(samples, normals, extra, origin, inv_cell, dims, starts, items, radius, qx, qy, qz, fx, fy, fz,
                 half_angle, near_d, near_i):  # pragma: no cover - compiled
         """One contact ``q`` with force direction ``f`` (inward): ``(beyond, chosen sample)``, the least
@@ -58,18 +75,8 @@ if HAVE_NUMBA:
                             dy = qy - samples[j, 1]
                             dz = qz - samples[j, 2]
                             d = np.sqrt(dx * dx + dy * dy + dz * dz)
-                            if d > radius or (count == k and d >= near_d[k - 1]):
-                                continue
-                            # insert, keeping the nearest k in order (ties: the first found first)
-                            m = count if count < k else k - 1
-                            while m > 0 and near_d[m - 1] > d:
-                                near_d[m] = near_d[m - 1]
-                                near_i[m] = near_i[m - 1]
-                                m -= 1
-                            near_d[m] = d
-                            near_i[m] = j
-                            if count < k:
-                                count += 1
+                            if d <= radius:  # the nearest k in order (ties: the first found first)
+                                count = keep_least(near_d, near_i, count, d, j)
         least = np.inf
         chosen = -1
         for m in range(count):
