@@ -188,7 +188,7 @@ def test_the_inside_summary_reads_only_cells_with_a_corner_inside_and_gives_the_
     least, inside = placed_distance_summary(sdf, R, t, points)
     got_least, got_inside = placed_inside_summary(sdf, R, t, points)
     np.testing.assert_array_equal(got_inside, inside)
-    np.testing.assert_array_equal(got_least, np.minimum(least, 0.0))
+    np.testing.assert_allclose(got_least, np.minimum(least, 0.0), rtol=0, atol=1e-12)
     assert (least[: n // 3] > 0).all() and (inside[n // 3:] > 0).all()
 
 

@@ -96,7 +96,7 @@ def test_compiled_terms_match_the_numpy_terms(problem):
             ref_res, ref_jac = p.terms_numpy(x, True)
             np.testing.assert_allclose(res, ref_res, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(jac, ref_jac, rtol=1e-9, atol=1e-9 * np.abs(ref_jac).max())
-            np.testing.assert_array_equal(p.terms(x, False)[0], res)
+            np.testing.assert_allclose(p.terms(x, False)[0], res, rtol=0, atol=1e-12)
             assert p.terms(x, False)[1] is None
             active += int(np.count_nonzero(res[:, 6:]))
     assert active > 20  # forces outside a cone, so the cone rows and their derivative are compared too

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from multiscope.models.object_model import ObjectModel, SignedDistance
 from multiscope.estimator import fast_paths
 from multiscope.estimator.sample_grid import MAX_K, SampleGrid
+from multiscope.models.object_model import ObjectModel, SignedDistance
 from multiscope.models.sampling import sharp_edge_samples
 from multiscope.models.sdf import HAVE_NUMBA
 
