@@ -20,6 +20,8 @@ from multiscope.models.sdf import HAVE_NUMBA
 
 #: Samples within this distance (m) of a contact count for its friction cone (see ``cone_violation``).
 NORMAL_RADIUS = 0.0012
+#: The nearest samples within that radius whose cones a contact may take (``cone_violation``'s ``k``).
+CONE_NEIGHBOURS = 12
 #: The smooth cone's kernel width (m, about the samples' spacing) and softness (rad): see
 #: ``ObjectGeometry.smooth_cone_violation``.
 SMOOTH_CONE_RADIUS = 0.001
@@ -144,7 +146,7 @@ class ObjectGeometry:
         return self.normals_O[idx]
 
     def cone_violation(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
-                       radius: float = NORMAL_RADIUS, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
+                       radius: float = NORMAL_RADIUS, k: int = CONE_NEIGHBOURS) -> tuple[np.ndarray, np.ndarray]:
         """How far a force leaves the friction cone at each point, trying every sample within ``radius``.
 
         Near an edge the nearest sample may lie on either face, or on the edge; a contact
@@ -158,7 +160,7 @@ class ObjectGeometry:
             ``(beyond (n,), normal (n, 3))``: the smallest angle (rad, >= 0) by which the force
             leaves a nearby sample's (widened) cone, and that sample's outward normal.
         """
-        grid = self._sample_grid(radius) if k <= MAX_K and fast_paths.ENABLED else None
+        grid = self.sample_grid(radius) if k <= MAX_K and fast_paths.ENABLED else None
         if grid is not None:  # the compiled test (multiscope.estimator.sample_grid); the tree for the lonely
             points_O = np.atleast_2d(points_O)
             beyond, best = grid.cone_violation(points_O, inward_O, half_angle, k)
@@ -171,7 +173,7 @@ class ObjectGeometry:
             return beyond, self.normals_O[best]
         return self.cone_violation_by_tree(points_O, inward_O, half_angle, radius, k)
 
-    def _sample_grid(self, radius: float) -> SampleGrid | None:
+    def sample_grid(self, radius: float) -> SampleGrid | None:
         """The samples binned for ``radius`` (built on first use, one per radius; None without numba)."""
         if not HAVE_NUMBA:
             return None
@@ -181,7 +183,7 @@ class ObjectGeometry:
         return grids[radius]
 
     def cone_violation_by_tree(self, points_O: np.ndarray, inward_O: np.ndarray, half_angle: float,
-                               radius: float = NORMAL_RADIUS, k: int = 12) -> tuple[np.ndarray, np.ndarray]:
+                               radius: float = NORMAL_RADIUS, k: int = CONE_NEIGHBOURS) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`cone_violation` with scipy's kd-tree and numpy: the reference of the compiled path, and the
         path without numba."""
         # Only samples within radius count (and the nearest): the tree is asked for those alone, then for

@@ -22,16 +22,13 @@ import numpy as np
 from multiscope.arms import ARMS
 from multiscope.estimator import fast_paths
 from multiscope.estimator import losses as L
-from multiscope.estimator.geometry import NORMAL_RADIUS
+from multiscope.estimator.geometry import CONE_NEIGHBOURS, NORMAL_RADIUS
 from multiscope.models.sdf import HAVE_NUMBA, GridSDF, signed_distance
 from multiscope.transforms import pose2d_to_matrix, rot_y
 
 
 if HAVE_NUMBA:
     from multiscope.estimator.line_kernel import arm_partial, arm_terms
-
-#: The nearest samples within the radius whose cones a contact may use (``ObjectGeometry.cone_violation``'s ``k``).
-CONE_NEIGHBOURS = 12
 
 
 def force_norm(wrench: np.ndarray) -> float:
@@ -138,7 +135,7 @@ class LineModel:
                 f = np.ascontiguousarray
                 for arm in ARMS:
                     geo = self.objects[arm].geometry
-                    sdf, grid = geo.sdf, geo._sample_grid(NORMAL_RADIUS)
+                    sdf, grid = geo.sdf, geo.sample_grid(NORMAL_RADIUS)
                     args[arm] = (f(self.E_R_W[arm]), f(self.E_t_W[arm]), f(self.force_E[arm]), f(self.line_point[arm]),
                                  f(self.line_basis[arm]), f(self.line_sigma[arm]), f(self.angle_sigma[arm]),
                                  sdf.table, sdf.origin, sdf.resolution, f(sdf.box_min), f(sdf.box_max),

@@ -165,7 +165,7 @@ if HAVE_NUMBA:
                     near[p] = p
             # 2. The tool's surface at them; the best n_contact slid by one linear step. A sample whose line
             # cost alone is above the n_contact-th best score so far cannot be among the best (the surface
-            # adds a square): its score is left infinite and its surface not read (the same choice, to the bit).
+            # adds a square): its surface is not read (the same choice, to the bit).
             # The n_contact least scores are kept in order as they come (a later equal score after an earlier
             # one, and not in at all when the list is full): the shortlist a selection over all of them in
             # sample order gives, ties included.

@@ -9,8 +9,9 @@ a kd-tree query and a dozen numpy passes a call, it was a seventh of a trial's t
 This does the same a contact at a time, over a uniform grid of cells one radius wide
 (every sample within the radius of a point lies in the 27 cells around it): the samples
 within the radius, the nearest ``k`` of them in order of distance, the first with the
-least excess. A contact with no sample within the radius is left to the kd-tree (its
-nearest sample, as the tree-only path takes it). The kd-tree path stays as the reference
+least excess. A contact with no sample within the radius takes its nearest sample's cone, as
+the tree-only path does: found in rings of cells around it, or, beyond :data:`LONELY_RINGS`
+rings, by the caller's kd-tree. The kd-tree path stays as the reference
 (``tests/test_geometry_kernels.py`` holds the two together) and as the path without numba.
 
 Written here, not found in a library: scipy's kd-tree answers the neighbours but not the

@@ -278,18 +278,7 @@ def placed_distance_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarra
     What a grasp check asks of many poses at once: compiled for a :class:`GridSDF` (no ``(n, P, 3)``
     array is made), else from :func:`signed_distance` on the placed points.
     """
-    R = np.ascontiguousarray(R, dtype=np.float64)
-    t = np.ascontiguousarray(t, dtype=np.float64)
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    n = len(R)
-    if not (HAVE_NUMBA and isinstance(sdf, GridSDF)):
-        placed = np.matmul(points, np.swapaxes(R, 1, 2)) + t[:, None]
-        distance = signed_distance(sdf, placed.reshape(-1, 3)).reshape(n, -1)
-        return distance.min(axis=1), np.count_nonzero(distance < 0, axis=1)
-    least, inside = np.empty(n), np.empty(n, dtype=np.int64)
-    run_split(_placed_kernel, (sdf.table, sdf.inside_cells, False, sdf.origin, sdf.resolution, R, t, points), n,
-              (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
-    return least, inside
+    return _placed_summary(sdf, R, t, points, inside_only=False)
 
 
 def placed_inside_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -300,15 +289,21 @@ def placed_inside_summary(sdf, R: np.ndarray, t: np.ndarray, points: np.ndarray)
     :class:`GridSDF` only the points in grid cells with a corner inside are read, which the fingers of a
     valid grasp almost never are.
     """
+    return _placed_summary(sdf, R, t, points, inside_only=True)
+
+
+def _placed_summary(sdf, R, t, points, inside_only: bool) -> tuple[np.ndarray, np.ndarray]:
     R = np.ascontiguousarray(R, dtype=np.float64)
     t = np.ascontiguousarray(t, dtype=np.float64)
     points = np.ascontiguousarray(points, dtype=np.float64)
-    if not (HAVE_NUMBA and isinstance(sdf, GridSDF)):
-        least, inside = placed_distance_summary(sdf, R, t, points)
-        return np.minimum(least, 0.0), inside
     n = len(R)
+    if not (HAVE_NUMBA and isinstance(sdf, GridSDF)):
+        placed = np.matmul(points, np.swapaxes(R, 1, 2)) + t[:, None]
+        distance = signed_distance(sdf, placed.reshape(-1, 3)).reshape(n, -1)
+        least = distance.min(axis=1)
+        return (np.minimum(least, 0.0) if inside_only else least), np.count_nonzero(distance < 0, axis=1)
     least, inside = np.empty(n), np.empty(n, dtype=np.int64)
-    run_split(_placed_kernel, (sdf.table, sdf.inside_cells, True, sdf.origin, sdf.resolution, R, t, points), n,
+    run_split(_placed_kernel, (sdf.table, sdf.inside_cells, inside_only, sdf.origin, sdf.resolution, R, t, points), n,
               (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
 
