@@ -82,6 +82,35 @@ def test_a_shortlist_as_long_as_the_samples_keeps_every_sample(recorded):
     np.testing.assert_allclose(compiled.cost(few), reference.cost(few), rtol=1e-9)
 
 
+def test_a_short_line_shortlist_that_binds_still_matches_numpy(recorded):
+    """The kernel first shortlists contacts over every sample, and goes back to the n_line nearest only where
+    that could differ. With n_line 12 the nearest-by-lines restriction changes the shortlist of many
+    candidates (checked here in numpy): the kernel must then still give the reference's costs."""
+    objects, observations, config, poses = recorded
+    config = dataclasses.replace(config, joint_search_line_shortlist=12)
+    compiled = PokeProfile(objects, observations, config)
+    reference = PokeProfile(objects, observations, config, compiled=False)
+    R_p, t_p, R_t_T, t_t = _frames(poses)
+    rows = reference.line_rows(R_p, t_p, 0)
+    line_cost = np.einsum("krp,krp->kp", rows, rows)
+    lines = reference.lines
+    points_W = (np.matmul(reference.samples, np.swapaxes(R_p, 1, 2)) + t_p[:, None]) @ lines.E_R_W["probe"][0] \
+        + lines.E_t_W["probe"][0]
+    tool_O = np.matmul((points_W - lines.E_t_W["tool"][0]) @ lines.E_R_W["tool"][0].T - t_t[:, None],
+                       np.swapaxes(R_t_T, 1, 2))
+    distance = objects["tool"].geometry.sdf.distance(tool_O.reshape(-1, 3)).reshape(line_cost.shape)
+    score = line_cost + (distance / config.refine_surface_sigma) ** 2
+    m = config.joint_search_contact_shortlist
+    best_all = np.sort(score, axis=1)[:, m - 1]
+    near = np.argsort(line_cost, axis=1, kind="stable")[:, :12]
+    best_near = np.sort(np.take_along_axis(score, near, axis=1), axis=1)[:, m - 1]
+    assert np.count_nonzero(best_near > best_all) > 100  # the restriction binds for most candidates
+    np.testing.assert_allclose(compiled.cost(poses), reference.cost(poses), rtol=1e-9)
+    for i in range(len(observations)):
+        cost, want = compiled._contacts(i, R_p, t_p, R_t_T, t_t)[2], reference._contacts_numpy(i, R_p, t_p, R_t_T, t_t)[2]
+        np.testing.assert_allclose(np.sort(cost, axis=1), np.sort(want, axis=1), rtol=1e-9, atol=1e-12)
+
+
 def test_the_kernels_quickselect_is_the_sorted_kth_value_ties_included():
     rng = np.random.default_rng(11)
     scratch = np.empty(1000)

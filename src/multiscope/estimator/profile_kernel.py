@@ -106,12 +106,33 @@ if HAVE_NUMBA:
             out[s] = where
 
     @numba.njit(nogil=True, cache=True)
+    def _shortlist(count, near, line_cost, samples, Ak, ak, Ck, ck, table, origin, inv_h, hi, sigma_s, least, best,
+                   restricted):  # pragma: no cover - compiled
+        """The ``n_contact`` (``len(least)``) least scores (line cost plus squared whitened distance from the tool)
+        over samples ``near[:count]`` (``restricted``) or ``0:count``, in ``least`` and their samples in ``best``
+        (see :func:`_poke_kernel`, step 2). Returns how many were kept."""
+        n_contact = least.shape[0]
+        kept = 0
+        for j in range(count):
+            p = near[j] if restricted else j
+            if kept == n_contact and line_cost[p] > least[n_contact - 1]:
+                continue
+            q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
+            x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
+            dist = grid_sample(table, origin, inv_h, hi[0], hi[1], hi[2], x0, x1, x2, False)[0]
+            kept = keep_least(least, best, kept, line_cost[p] + (dist / sigma_s) ** 2, p)
+        return kept
+
+    @numba.njit(nogil=True, cache=True)
     def _poke_kernel(samples, normals, A, a, C, c, D, d, B, offset, sigma_s, slide_sigma, n_line, n_contact,
                      n_cone, tool_table, tool_origin, tool_h, probe_table, probe_origin, probe_h,
                      lo, hi, out_contact, out_tool, out_probe, out_cost):  # pragma: no cover - compiled
         """For candidates ``lo:hi``: the ``n_cone`` best slid contacts of one poke (see
         :func:`poke_contacts`)."""
         P = samples.shape[0]
+        sx = np.ascontiguousarray(samples[:, 0])
+        sy = np.ascontiguousarray(samples[:, 1])
+        sz = np.ascontiguousarray(samples[:, 2])
         line_cost = np.empty(P)
         scratch = np.empty(P)
         near = np.empty(n_line, dtype=np.int64)
@@ -140,46 +161,52 @@ if HAVE_NUMBA:
                 for j in range(3):
                     M[r, j] = B[r, 0] * Ak[0, j] + B[r, 1] * Ak[1, j] + B[r, 2] * Ak[2, j]
                 b[r] = B[r, 0] * ak[0] + B[r, 1] * ak[1] + B[r, 2] * ak[2] - offset[r]
+            # Written out in scalars over the samples' coordinates apart (sx, sy, sz), the loop is one the compiler
+            # turns into vector instructions: the same operations in the same order, so the same sums to the bit.
+            m00, m01, m02, b0 = M[0, 0], M[0, 1], M[0, 2], b[0]
+            m10, m11, m12, b1 = M[1, 0], M[1, 1], M[1, 2], b[1]
+            m20, m21, m22, b2 = M[2, 0], M[2, 1], M[2, 2], b[2]
+            m30, m31, m32, b3 = M[3, 0], M[3, 1], M[3, 2], b[3]
             for p in range(P):
-                s0, s1, s2 = samples[p, 0], samples[p, 1], samples[p, 2]
-                s = 0.0
-                for r in range(4):
-                    v = M[r, 0] * s0 + M[r, 1] * s1 + M[r, 2] * s2 + b[r]
-                    s += v * v
-                line_cost[p] = s
+                s0, s1, s2 = sx[p], sy[p], sz[p]
+                v0 = m00 * s0 + m01 * s1 + m02 * s2 + b0
+                v1 = m10 * s0 + m11 * s1 + m12 * s2 + b1
+                v2 = m20 * s0 + m21 * s1 + m22 * s2 + b2
+                v3 = m30 * s0 + m31 * s1 + m32 * s2 + b3
+                line_cost[p] = 0.0 + v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3
+            # 2. The tool's surface at the n_line samples nearest both lines; the best n_contact slid by one
+            # linear step. A sample whose line cost alone is above the n_contact-th best score so far cannot be
+            # among the best (the surface adds a square): its surface is not read. The n_contact least scores
+            # are kept in order as they come (a later equal score after an earlier one, and not in at all when
+            # the list is full): the shortlist a selection over them all in sample order gives, ties included.
+            # First over every sample, with no shortlist by the lines: when no more than n_line samples have a
+            # line cost at or below the shortlist's worst score, each sample in it is among the n_line nearest,
+            # and so is every sample that could have displaced it: the shortlist is the n_line nearest's, to
+            # the bit. Else (about 1 in 100 candidate-pokes of a trial) again over the n_line nearest alone.
+            kept = _shortlist(P, near, line_cost, samples, Ak, ak, Ck, ck, tool_table, tool_origin, inv_t, t_hi,
+                              sigma_s, least, best, False)
             if n_line < P:
-                threshold = _kth_smallest(line_cost, n_line - 1, scratch)
-                filled = 0
-                for p in range(P):  # those below the n_line-th, then those at it, in sample order
-                    if line_cost[p] < threshold:
-                        near[filled] = p
-                        filled += 1
+                worst = least[n_contact - 1]
+                within = 0
                 for p in range(P):
-                    if filled == n_line:
-                        break
-                    if line_cost[p] == threshold:
-                        near[filled] = p
-                        filled += 1
-            else:
-                for p in range(P):
-                    near[p] = p
-            # 2. The tool's surface at them; the best n_contact slid by one linear step. A sample whose line
-            # cost alone is above the n_contact-th best score so far cannot be among the best (the surface
-            # adds a square): its surface is not read (the same choice, to the bit).
-            # The n_contact least scores are kept in order as they come (a later equal score after an earlier
-            # one, and not in at all when the list is full): the shortlist a selection over all of them in
-            # sample order gives, ties included.
-            kept = 0
-            for j in range(n_line):
-                p = near[j]
-                if kept == n_contact and line_cost[p] > least[n_contact - 1]:
-                    continue
-                q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
-                x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
-                dist = grid_sample(tool_table, tool_origin, inv_t, t_hi[0], t_hi[1], t_hi[2], x0, x1, x2, False)[0]
-                kept = keep_least(least, best, kept, line_cost[p] + (dist / sigma_s) ** 2, j)
+                    within += line_cost[p] <= worst
+                if within > n_line:
+                    threshold = _kth_smallest(line_cost, n_line - 1, scratch)
+                    filled = 0
+                    for p in range(P):  # those below the n_line-th, then those at it, in sample order
+                        if line_cost[p] < threshold:
+                            near[filled] = p
+                            filled += 1
+                    for p in range(P):
+                        if filled == n_line:
+                            break
+                        if line_cost[p] == threshold:
+                            near[filled] = p
+                            filled += 1
+                    kept = _shortlist(n_line, near, line_cost, samples, Ak, ak, Ck, ck, tool_table, tool_origin,
+                                      inv_t, t_hi, sigma_s, least, best, True)
             for j in range(n_contact):
-                p = near[best[j]]
+                p = best[j]
                 q0, q1, q2 = _affine(Ak, ak, samples[p, 0], samples[p, 1], samples[p, 2])
                 n0, n1, n2 = _affine(Ak, zero, normals[p, 0], normals[p, 1], normals[p, 2])
                 x0, x1, x2 = _affine(Ck, ck, q0, q1, q2)
