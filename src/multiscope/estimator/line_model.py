@@ -57,6 +57,28 @@ def measured_line_sigma(ob, arm: str, lever: float, floor: float) -> float:
     return float(np.hypot(floor, line_offset(sigma_f, sigma_t, force_norm(ob.wrench[arm]), lever)))
 
 
+def measured_line(ob, arm: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """``arm``'s measured line of action of ``ob`` in W: a point on it ``(3,)``, two unit directions across it
+    ``(2, 3)``, and the distance (m) of E's origin from it. Computed once per observation and arm, and kept
+    on the observation (which is frozen: its wrench and frames do not change): every refinement builds
+    the line model of every poke so far again."""
+    store = ob.__dict__.setdefault("_measured_lines", {})
+    if arm not in store:
+        W_T_E = ob.W_T_E[arm]
+        r0, d = L.line_of_action(ob.wrench[arm])
+        point = W_T_E[:3, :3] @ r0 + W_T_E[:3, 3]
+        d_W = W_T_E[:3, :3] @ d
+        e1 = np.cross(d_W, [0.0, 0.0, 1.0])
+        if np.linalg.norm(e1) < 1e-6:
+            e1 = np.cross(d_W, [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        basis = np.array([e1, np.cross(d_W, e1)])
+        for a in (point, basis):
+            a.flags.writeable = False
+        store[arm] = (point, basis, float(np.linalg.norm(r0)))
+    return store[arm]
+
+
 def drot_y_T(theta: float) -> np.ndarray:
     """d R_y(theta)^T / d theta."""
     c, s = np.cos(theta), np.sin(theta)
@@ -103,15 +125,8 @@ class LineModel:
             self.force_E[arm] = wrench[:, :3] / np.linalg.norm(wrench[:, :3], axis=1, keepdims=True)
             points, bases, sigmas, angles = np.empty((n, 3)), np.empty((n, 2, 3)), np.empty(n), np.empty(n)
             for i, ob in enumerate(observations):
-                r0, d = L.line_of_action(ob.wrench[arm])
-                points[i] = W_T_E[i, :3, :3] @ r0 + W_T_E[i, :3, 3]
-                d_W = W_T_E[i, :3, :3] @ d
-                e1 = np.cross(d_W, [0.0, 0.0, 1.0])
-                if np.linalg.norm(e1) < 1e-6:
-                    e1 = np.cross(d_W, [1.0, 0.0, 0.0])
-                e1 /= np.linalg.norm(e1)
-                bases[i] = (e1, np.cross(d_W, e1))
-                lever = float(np.linalg.norm(r0)) + 0.05 if levers is None else float(levers[arm][i])
+                points[i], bases[i], reach = measured_line(ob, arm)
+                lever = reach + 0.05 if levers is None else float(levers[arm][i])
                 sigmas[i] = measured_line_sigma(ob, arm, lever, config.refine_line_sigma)
                 # The measured force's direction is known to sigma_F / |f| (rad) besides the model's own slack.
                 turn = ob.sensor_sigma[arm][0] / np.linalg.norm(ob.wrench[arm][:3]) if ob.sensor_sigma else 0.0
