@@ -315,9 +315,13 @@ def run_split(kernel, args: tuple, n: int, out: tuple, workers: int) -> None:
         kernel(*args, 0, n, *out)
         return
     bounds = np.linspace(0, n, workers + 1).astype(int)
-    jobs = [thread_pool().submit(kernel, *args, int(lo), int(hi), *out) for lo, hi in zip(bounds[:-1], bounds[1:])]
-    for job in jobs:
-        job.result()
+    # The calling thread runs the first slice itself: one thread fewer to hand work to and wake.
+    jobs = [thread_pool().submit(kernel, *args, int(lo), int(hi), *out) for lo, hi in zip(bounds[1:-1], bounds[2:])]
+    try:
+        kernel(*args, int(bounds[0]), int(bounds[1]), *out)
+    finally:
+        for job in jobs:
+            job.result()
 
 
 def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
