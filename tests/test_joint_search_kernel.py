@@ -121,3 +121,18 @@ def test_the_kernels_quickselect_is_the_sorted_kth_value_ties_included():
             values = np.round(values * 5)  # many ties
         k = int(rng.integers(0, n))
         assert profile_kernel._kth_smallest(values, k, scratch) == np.sort(values)[k]
+
+
+def test_a_bound_leaves_out_only_pairs_above_it_and_the_rest_to_the_bit(recorded):
+    """PokeProfile.cost(bound=b): the search's elite cut. A pair whose partial cost passes b gets inf; every
+    other pair's cost is the unbounded one exactly, and a pair left out costs more than b in full."""
+    objects, observations, config, poses = recorded
+    profile = PokeProfile(objects, observations, config)
+    full = profile.cost(poses)
+    bound = float(np.quantile(full, 0.3))
+    cut = profile.cost(poses, bound=bound)
+    kept = np.isfinite(cut)
+    assert 0.2 * len(full) < np.count_nonzero(kept) < 0.5 * len(full)
+    np.testing.assert_array_equal(cut[kept], full[kept])
+    assert np.all(full[~kept] > bound)
+    assert np.count_nonzero(full <= bound) == np.count_nonzero(kept & (full <= bound))  # none at or below b is lost

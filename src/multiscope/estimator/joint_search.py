@@ -32,7 +32,10 @@ is chosen at its best, cheaply:
 starts given, the rest drawn from the prior box), then per iteration the best
 ``joint_search_elite_fraction`` are kept and the rest redrawn around them with a
 Gaussian whose spread shrinks from ``joint_search_spread_first`` to ``_last`` of the prior
-half-widths. Its best distinct pairs are the modes.
+half-widths. Its best distinct pairs are the modes. Only the elite matter between
+iterations, and the worst elite cost is known: a redrawn pair whose cost over its first
+pokes is already above it is not evaluated at the rest (a third of a trial's poke
+evaluations; the same search, to the bit).
 
 The cost is evaluated for hundreds of candidates at once (numpy over candidates x
 samples x pokes), which is what makes the search fast. The library alternative is
@@ -92,41 +95,68 @@ class PokeProfile:
         self.line_offset = [np.concatenate([lines.line_basis[arm][i] @ lines.line_point[arm][i] / lines.line_sigma[arm][i]
                                             for arm in ARMS]) for i in range(self.n)]  # (4,) each
 
-    def cost(self, poses: dict[str, np.ndarray], contacts: bool = False):
+    def cost(self, poses: dict[str, np.ndarray], contacts: bool = False, bound: float | None = None):
         """``(K,)`` the profile cost of the pairs ``poses`` (arm -> ``(K, 3)``); with ``contacts``, also each
-        poke's chosen contact, ``(n, K, 3)`` in W."""
+        poke's chosen contact, ``(n, K, 3)`` in W.
+
+        With ``bound``, a pair whose cost over the pokes so far is already above it is not evaluated at the
+        later pokes, and its cost is ``inf`` (every term is >= 0, so its full cost is above ``bound`` too).
+        The others' costs are the same to the bit: each pair's cost is its own, summed in the same order.
+        """
         c, lines = self.config, self.lines
         K = len(poses["tool"])
         R_p = rot_y(poses["probe"][:, 2])
         t_p = _translation(poses["probe"])
         R_t_T = np.swapaxes(rot_y(poses["tool"][:, 2]), 1, 2)
         t_t = _translation(poses["tool"])
-        rows = np.arange(K)[:, None]
         total = np.zeros(K)
-        chosen = np.empty((self.n, K, 3))
+        chosen = np.full((self.n, K, 3), np.nan)  # a pair left out (bound) keeps NaN at its later pokes
+        alive = np.arange(K)  # the pairs still evaluated
+        frames = (R_p, t_p, R_t_T, t_t)
         for i in range(self.n):
-            contact_W, contact_O, poke_cost = self._contacts(i, R_p, t_p, R_t_T, t_t)
-            n_cone = poke_cost.shape[1]
-            # 3. (continued) Both friction cones at the joint_search_cone_shortlist best slid contacts; the best is
-            # the poke's contact.
-            frames = {"tool": R_t_T, "probe": np.swapaxes(R_p, 1, 2)}
-            for arm, R_T in frames.items():
-                force_O = np.repeat(R_T @ lines.force_E[arm][i], n_cone, axis=0)
-                beyond = self.objects[arm].geometry.cone_excess(contact_O[arm].reshape(-1, 3), force_O,
-                                                                np.arctan(c.mu), smooth=c.refine_cone == "smooth")
-                poke_cost = poke_cost + 0.5 * (beyond.reshape(K, n_cone) / lines.angle_sigma[arm][i]) ** 2
-            pick = np.argmin(poke_cost, axis=1)
-            contact = contact_W[rows[:, 0], pick]
-            poke_cost = poke_cost[rows[:, 0], pick]
+            contact, poke_cost = self._poke(i, *frames)
             # 4. The refinement's soft-L1 loss, here on each poke's cost: f^2 (sqrt(1 + 2 cost / f^2) - 1), so a
             # poke that no pose explains pulls with a bounded force.
             f2 = c.refine_robust_scale**2
-            total += f2 * (np.sqrt(1.0 + 2.0 * poke_cost / f2) - 1.0)
-            chosen[i] = contact
-        total += c.joint_search_penetration_weight * self.penetration(poses)
-        if self.free_space is not None:
-            total += self.free_space.cost(poses)
+            total[alive] += f2 * (np.sqrt(1.0 + 2.0 * poke_cost / f2) - 1.0)
+            chosen[i, alive] = contact
+            if bound is not None:
+                within = total[alive] <= bound
+                if not within.all():
+                    alive = alive[within]
+                    frames = tuple(f[within] for f in frames)
+                if len(alive) == 0:
+                    break
+        if len(alive) < K:
+            poses = {arm: poses[arm][alive] for arm in ARMS}
+        if len(alive):
+            total[alive] += c.joint_search_penetration_weight * self.penetration(poses)
+            if self.free_space is not None:
+                total[alive] += self.free_space.cost(poses)
+        if len(alive) < K:
+            out = np.full(K, np.inf)
+            out[alive] = total[alive]
+            total = out
         return (total, chosen) if contacts else total
+
+    def _poke(self, i: int, R_p, t_p, R_t_T, t_t):
+        """Poke ``i``'s chosen contact ``(K, 3)`` (W) and its cost ``(K,)`` for the pairs with these frames:
+        steps 1-3, the friction cones at the ``joint_search_cone_shortlist`` best slid contacts included."""
+        c, lines = self.config, self.lines
+        K = len(R_p)
+        rows = np.arange(K)
+        contact_W, contact_O, poke_cost = self._contacts(i, R_p, t_p, R_t_T, t_t)
+        n_cone = poke_cost.shape[1]
+        # 3. (continued) Both friction cones at the joint_search_cone_shortlist best slid contacts; the best is
+        # the poke's contact.
+        frames = {"tool": R_t_T, "probe": np.swapaxes(R_p, 1, 2)}
+        for arm, R_T in frames.items():
+            force_O = np.repeat(R_T @ lines.force_E[arm][i], n_cone, axis=0)
+            beyond = self.objects[arm].geometry.cone_excess(contact_O[arm].reshape(-1, 3), force_O,
+                                                            np.arctan(c.mu), smooth=c.refine_cone == "smooth")
+            poke_cost = poke_cost + 0.5 * (beyond.reshape(K, n_cone) / lines.angle_sigma[arm][i]) ** 2
+        pick = np.argmin(poke_cost, axis=1)
+        return contact_W[rows, pick], poke_cost[rows, pick]
 
     def _contacts(self, i: int, R_p, t_p, R_t_T, t_t):
         """Steps 1-3 (without the cones) at poke ``i``: each candidate's ``joint_search_cone_shortlist`` best
@@ -279,7 +309,11 @@ def joint_search(objects: dict, observations: list, config, rng: np.random.Gener
             moved = np.clip(p + rng.normal(size=p.shape) * half[arm] * spread, -half[arm], half[arm])
             redrawn[arm] = np.where(valid(arm, moved)[:, None], moved, p)
             population[arm] = np.concatenate([elite[arm], redrawn[arm]])
-        cost = np.concatenate([cost[order[:n_elite]], profile.cost(redrawn)])
+        # Only the n_elite best go on, and the elite's worst cost is already known: a redrawn pair above it
+        # is not one of them, and its later pokes need not be evaluated. The last population is ranked in
+        # full (its distinct modes may lie beyond its elite).
+        bound = cost[order[n_elite - 1]] if it < c.joint_search_iterations - 1 else None
+        cost = np.concatenate([cost[order[:n_elite]], profile.cost(redrawn, bound=bound)])
     order = np.argsort(cost, kind="stable")
     return distinct_modes(({arm: population[arm][j].copy() for arm in ARMS} for j in order), c.joint_search_modes,
                           c.mode_separation)
