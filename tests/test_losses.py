@@ -157,3 +157,32 @@ def test_noise_widens_the_scales_by_what_it_does_to_the_line_of_action():
     assert s1.friction["tool"] is None  # the flat cone (no friction-angle prior) stays flat
     with_prior = action_scales(noisy, EstimatorConfig(friction_angle_sigma_deg=6.0), reach)
     assert with_prior.friction["tool"] == pytest.approx(np.hypot(np.deg2rad(6.0), 0.05))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("inflate", [0.0, 0.003])
+def test_compiled_line_entry_matches_the_numpy_walk_on_a_grid_sdf(monkeypatch, workers, inflate):
+    """The compiled walk (estimator/entry_kernel.py, what the line memory takes) against the numpy walk it
+    replaces, on the wrench's grid SDF: lines through the tool from poses over its prior box, most of
+    them entering, some missing."""
+    from multiscope.estimator import fast_paths
+    from multiscope.models import load_model
+    from multiscope.models import sdf as sdf_module
+
+    monkeypatch.setattr(sdf_module, "WORKERS", workers)
+    model = load_model("wrench")
+    sdf = model.sdf
+    rng = np.random.default_rng(3)
+    poses = pose2d_to_matrix(np.column_stack([rng.uniform(-0.1, 0.1, 300), rng.uniform(-0.1, 0.1, 300),
+                                              rng.uniform(-1.5, 1.5, 300)]))
+    center = 0.5 * (sdf.box_min + sdf.box_max)
+    radius = float(np.linalg.norm(sdf.box_max - sdf.box_min)) / 2
+    r0, d = np.array([0.004, 0.0, 0.02]), np.array([-0.8, 0.0, -0.6])
+    monkeypatch.setattr(fast_paths, "ENABLED", True)
+    entry, angle, hit = L.line_entry_points(r0, d, poses, sdf, center, radius, inflate=inflate)
+    monkeypatch.setattr(fast_paths, "ENABLED", False)
+    want_entry, want_angle, want_hit = L.line_entry_points(r0, d, poses, sdf, center, radius, inflate=inflate)
+    assert 50 < np.count_nonzero(want_hit) < 290  # both kinds of line
+    np.testing.assert_array_equal(hit, want_hit)
+    np.testing.assert_allclose(entry[hit], want_entry[hit], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(angle[hit], want_angle[hit], rtol=0, atol=1e-9)

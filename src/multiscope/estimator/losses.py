@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope.estimator.entry_kernel import entry_parameters
 from multiscope.models.object_model import SignedDistance
 from multiscope.models.sdf import signed_distance
 from multiscope.transforms import invert, transform_points
@@ -126,26 +127,30 @@ def line_entry_points(r0_E: np.ndarray, d_E: np.ndarray, E_T_O: np.ndarray, sdf:
         meets the object at all (where it does not, point and angle are NaN).
     """
     n = E_T_O.shape[0]
-    center_E = transform_points(E_T_O, center_O[None, None, :])[:, 0]
-    rel = center_E - r0_E
-    u_c = rel @ d_E
     radius = radius + inflate
-    miss2 = np.einsum("nj,nj->n", rel, rel) - u_c**2
-    half = np.sqrt(np.maximum(radius**2 - miss2, 0.0))
-    steps = np.linspace(-1.0, 1.0, n_samples)
-    u = u_c[:, None] + half[:, None] * steps  # (n, L)
-    points_E = r0_E + u[..., None] * d_E  # (n, L, 3)
     O_T_E = invert(E_T_O)
-    points_O = transform_points(O_T_E, points_E)
-    dist = signed_distance(sdf, points_O.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
-    dist = dist.reshape(n, n_samples) - inflate
-    crossing = (dist[:, :-1] >= 0) & (dist[:, 1:] < 0)
-    hit = crossing.any(axis=1) & (miss2 < radius**2)
-    k = np.argmax(crossing, axis=1)
-    rows = np.arange(n)
-    d0, d1 = dist[rows, k], dist[rows, k + 1]
-    frac = np.where(hit, d0 / np.where(hit, d0 - d1, 1.0), 0.0)
-    u_star = u[rows, k] + frac * (u[rows, k + 1] - u[rows, k])
+    compiled = entry_parameters(r0_E, d_E, E_T_O, sdf, center_O, radius, n_samples, inflate)
+    if compiled is not None:  # the walk below, a pose at a time, stopped at the first crossing
+        u_star, hit = compiled
+    else:
+        center_E = transform_points(E_T_O, center_O[None, None, :])[:, 0]
+        rel = center_E - r0_E
+        u_c = rel @ d_E
+        miss2 = np.einsum("nj,nj->n", rel, rel) - u_c**2
+        half = np.sqrt(np.maximum(radius**2 - miss2, 0.0))
+        steps = np.linspace(-1.0, 1.0, n_samples)
+        u = u_c[:, None] + half[:, None] * steps  # (n, L)
+        points_E = r0_E + u[..., None] * d_E  # (n, L, 3)
+        points_O = transform_points(O_T_E, points_E)
+        dist = signed_distance(sdf, points_O.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
+        dist = dist.reshape(n, n_samples) - inflate
+        crossing = (dist[:, :-1] >= 0) & (dist[:, 1:] < 0)
+        hit = crossing.any(axis=1) & (miss2 < radius**2)
+        k = np.argmax(crossing, axis=1)
+        rows = np.arange(n)
+        d0, d1 = dist[rows, k], dist[rows, k + 1]
+        frac = np.where(hit, d0 / np.where(hit, d0 - d1, 1.0), 0.0)
+        u_star = u[rows, k] + frac * (u[rows, k + 1] - u[rows, k])
     entry_E = r0_E + u_star[:, None] * d_E
     entry_O = transform_points(O_T_E, entry_E[:, None, :])[:, 0]
     if inflate > 0:
