@@ -316,8 +316,11 @@ class LineModel:
             E_T_O = pose2d_to_matrix(poses[arm])
             pts_E = self.objects[arm].geometry.points_O @ E_T_O[:3, :3].T + E_T_O[:3, 3]
             # E -> W at each poke: p_W = W_R_E p_E + t, with W_R_E = E_R_W^T.
-            per_poke.append(np.einsum("mj,nji->nmi", pts_E, self.E_R_W[arm][pokes])
-                            + self.E_t_W[arm][pokes][:, None, :])
+            if fast_paths.ENABLED:  # a batched matrix product: the same sums, rounded as BLAS rounds them
+                rotated = np.matmul(pts_E, self.E_R_W[arm][pokes])
+            else:  # the reference (the records' arithmetic)
+                rotated = np.einsum("mj,nji->nmi", pts_E, self.E_R_W[arm][pokes])
+            per_poke.append(rotated + self.E_t_W[arm][pokes][:, None, :])
         points = np.concatenate(per_poke, axis=1)  # (len(pokes), M, 3)
         m = points.shape[1]
         poke_of = np.repeat(pokes, m)
