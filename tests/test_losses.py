@@ -186,3 +186,27 @@ def test_compiled_line_entry_matches_the_numpy_walk_on_a_grid_sdf(monkeypatch, w
     np.testing.assert_array_equal(hit, want_hit)
     np.testing.assert_allclose(entry[hit], want_entry[hit], rtol=0, atol=1e-12)
     np.testing.assert_allclose(angle[hit], want_angle[hit], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_compiled_penetration_counts_match_numpys_on_a_grid_sdf(monkeypatch, workers):
+    """L_P's counts, compiled (reading only grid cells with a corner inside), against the numpy count, on the
+    wrench's grid SDF: the probe's points placed over poses that overlap the wrench by various depths."""
+    from multiscope.estimator import fast_paths
+    from multiscope.models import load_model
+    from multiscope.models import sdf as sdf_module
+
+    monkeypatch.setattr(sdf_module, "WORKERS", workers)
+    tool, probe = load_model("wrench"), load_model("probe")
+    rng = np.random.default_rng(5)
+    n = 400
+    idx = rng.integers(0, len(probe.surface_points), (n, 30))
+    points = probe.surface_points[idx]  # each placement its own 30 points
+    poses = pose2d_to_matrix(np.column_stack([rng.uniform(-0.04, 0.04, n), rng.uniform(-0.1, 0.1, n),
+                                              rng.uniform(-np.pi, np.pi, n)]))
+    monkeypatch.setattr(fast_paths, "ENABLED", True)
+    counts = L.penetration_counts(points, poses, tool.sdf, 0.001)
+    monkeypatch.setattr(fast_paths, "ENABLED", False)
+    want = L.penetration_counts(points, poses, tool.sdf, 0.001)
+    assert np.count_nonzero(want) > 40 and want.max() > 5  # many placements overlap, some deeply
+    np.testing.assert_array_equal(counts, want)

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from multiscope.estimator import fast_paths
 from multiscope.estimator.entry_kernel import entry_parameters
 from multiscope.models.object_model import SignedDistance
-from multiscope.models.sdf import signed_distance
+from multiscope.models.sdf import HAVE_NUMBA, GridSDF, count_deeper, signed_distance
 from multiscope.transforms import invert, transform_points
 
 
@@ -50,6 +51,8 @@ def penetration_counts(points_A_O: np.ndarray, O_T_A_in_B: np.ndarray, sdf_B: Si
     Returns:
         ``(P,)`` integer counts.
     """
+    if fast_paths.ENABLED and HAVE_NUMBA and isinstance(sdf_B, GridSDF):  # compiled, reading only cells inside
+        return count_deeper(sdf_B, O_T_A_in_B[:, :3, :3], O_T_A_in_B[:, :3, 3], points_A_O, depth)
     points_B = transform_points(O_T_A_in_B, points_A_O)
     dist = signed_distance(sdf_B, points_B.reshape(-1, 3))  # the distance alone (a grid computes no gradient)
     return (dist.reshape(points_B.shape[:2]) < -depth).sum(axis=1)

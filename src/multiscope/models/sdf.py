@@ -179,6 +179,28 @@ try:  # numba is a dependency; the fallback keeps the package importable without
             least[k] = low
             inside[k] = count
 
+    @numba.njit(nogil=True, cache=True)
+    def _deeper_kernel(table, cells, origin, resolution, R, t, points, level, lo, hi, count):  # pragma: no cover - compiled
+        # For placements lo:hi, each with its own points (points[k] at R[k] p + t[k]): how many lie deeper than
+        # -level (distance < level, level < 0). A point outside the grid box, or in a cell with no corner inside,
+        # is at distance >= 0 and is not read.
+        inv_h, hx, hy, hz = grid_box(table, origin, resolution)
+        nx, ny, nz = table.shape[0], table.shape[1], table.shape[2]
+        for k in range(lo, hi):
+            Rk, tk = R[k], t[k]
+            total = 0
+            for j in range(points.shape[1]):
+                a, b, c = points[k, j, 0], points[k, j, 1], points[k, j, 2]
+                px = Rk[0, 0] * a + Rk[0, 1] * b + Rk[0, 2] * c + tk[0]
+                py = Rk[1, 0] * a + Rk[1, 1] * b + Rk[1, 2] * c + tk[1]
+                pz = Rk[2, 0] * a + Rk[2, 1] * b + Rk[2, 2] * c + tk[2]
+                qx, qy, qz, i, jj, m, fx, fy, fz = grid_cell(origin, inv_h, hx, hy, hz, nx, ny, nz, px, py, pz)
+                if qx != px or qy != py or qz != pz or cells[i, jj, m] == 0:
+                    continue
+                if grid_sample(table, origin, inv_h, hx, hy, hz, px, py, pz, False)[0] < level:
+                    total += 1
+            count[k] = total
+
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
@@ -306,6 +328,20 @@ def _placed_summary(sdf, R, t, points, inside_only: bool) -> tuple[np.ndarray, n
     run_split(_placed_kernel, (sdf.table, sdf.inside_cells, inside_only, sdf.origin, sdf.resolution, R, t, points), n,
               (least, inside), WORKERS if n * len(points) >= _PLACED_CHUNK_MIN else 1)
     return least, inside
+
+
+def count_deeper(sdf: "GridSDF", R: np.ndarray, t: np.ndarray, points: np.ndarray, depth: float) -> np.ndarray:
+    """``(n,)`` for each of ``n`` placements of its own points ``points[k]`` ``(n, Q, 3)`` at ``R[k] p + t[k]``
+    into the grid SDF's frame: how many lie deeper inside than ``depth`` (m, > 0; distance < -depth).
+    Compiled; only points in grid cells with a corner inside are read."""
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = len(R)
+    count = np.empty(n, dtype=np.int64)
+    run_split(_deeper_kernel, (sdf.table, sdf.inside_cells, sdf.origin, sdf.resolution, R, t, points, -float(depth)), n,
+              (count,), WORKERS if n * points.shape[1] >= _PLACED_CHUNK_MIN else 1)
+    return count
 
 
 def run_split(kernel, args: tuple, n: int, out: tuple, workers: int) -> None:
