@@ -1,6 +1,7 @@
 """The probe arm's base from ordinary poking episodes: how its error falls with the number of episodes.
 
     python benchmarks/base_from_episodes.py --out out/base-from-episodes [--world realistic] [--seeds 4000-4009]
+        [--with SOURCE,...]   # the base residual and these sources alone, every other mismatch off
 
 Protocol: one set-up (the world's base residual drawn once, from ``--setup-seed``, the same in every
 episode; every other source of the world drawn per episode), the wrench and the probe, true offsets
@@ -30,14 +31,22 @@ from multiscope.estimator.base_calibration import calibrate_from_episodes
 from multiscope.estimator.config import EstimatorConfig
 from multiscope.experiments.evaluate import pose_errors
 from multiscope.models import load_model
-from multiscope.sim.world_spec import load_world
+from multiscope.sim.world_spec import MISMATCHES, load_world
 
 
-def setup_world(world: str, setup_seed: int, out: Path) -> Path:
-    """``world`` with its base residual drawn once from ``setup_seed``, written under ``out``."""
+def setup_world(world: str, setup_seed: int, out: Path, keep: list[str] | None = None) -> Path:
+    """``world`` with its base residual drawn once from ``setup_seed``, written under ``out``; with ``keep``,
+    every other mismatch but those switched off (what the robot states stays)."""
     data = load_world(world).to_dict()
     if not data["base_residual"].get("enabled"):
         raise SystemExit(f"--world {world}: its base_residual is off; nothing to calibrate")
+    if keep is not None:
+        unknown = sorted(set(keep) - set(MISMATCHES))
+        if unknown:
+            raise SystemExit(f"--with {','.join(unknown)}: expected sources among {', '.join(MISMATCHES)}")
+        for source in MISMATCHES:
+            if source != "base_residual" and source not in keep:
+                data[source]["enabled"] = False
     data["base_residual"]["setup_seed"] = int(setup_seed)
     data["name"] = f"{data['name']}-setup{setup_seed}"
     path = out / "world.yaml"
@@ -98,12 +107,16 @@ def main() -> None:
     p.add_argument("--setup-seed", type=int, default=1)
     p.add_argument("--seeds", default="4000-4009")
     p.add_argument("--counts", default="1,2,5,10")
+    p.add_argument("--with", dest="keep", default=None,
+                   help="comma-separated world sources kept on beside the base residual, every other mismatch off "
+                        "('none': the base residual alone; default: the world as it is)")
     args = p.parse_args()
     from multiscope.robot.config import load_robot_config
 
     a, _, b = args.seeds.partition("-")
     seeds = list(range(int(a), int(b or a) + 1))
-    world = setup_world(args.world, args.setup_seed, args.out)
+    keep = None if args.keep is None else [k for k in args.keep.split(",") if k and k != "none"]
+    world = setup_world(args.world, args.setup_seed, args.out, keep)
     models = {"tool": load_model("wrench"), "probe": load_model("probe")}
     runs = []
     for seed in seeds:
