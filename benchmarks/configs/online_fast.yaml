@@ -1,7 +1,6 @@
 # A lighter estimator for online use (estimate --follow): fewer SCOPE steps and refinement starts,
-# no restarts of the refinement about the contacts and no joint search (1-2 s an update). Measured
-# in the README ("Online"): 0.65-0.73 s median an update on 2 cores (90 % within 0.85 s), and how
-# much less accurate it ends.
+# no restarts of the refinement about the contacts and no joint search. Measured in docs/estimator.md
+# ("Online"): 0.35-0.44 s median an update on 2 cores (2026-12-20), and how much less accurate it ends.
 # The earlier preset (refine_restarts: 3, refine_prior_starts: 2) ended closer, at 1.75 s for its
 # slowest tenth of updates (the README gives both).
 filter:
