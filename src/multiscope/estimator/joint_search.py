@@ -103,7 +103,7 @@ class PokeProfile:
         later pokes, and its cost is ``inf`` (every term is >= 0, so its full cost is above ``bound`` too).
         The others' costs are the same to the bit: each pair's cost is its own, summed in the same order.
         """
-        c, lines = self.config, self.lines
+        c = self.config
         K = len(poses["tool"])
         R_p = rot_y(poses["probe"][:, 2])
         t_p = _translation(poses["probe"])
