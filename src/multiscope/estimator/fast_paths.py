@@ -3,7 +3,8 @@
 The fast paths (L_C and L_F in :mod:`~multiscope.estimator.pair_kernel`, the cone test in
 :mod:`~multiscope.estimator.sample_grid`, the line model's rows in
 :mod:`~multiscope.estimator.line_kernel`, the line memory's entry points in
-:mod:`~multiscope.estimator.entry_kernel`) compute what the numpy references compute, to
+:mod:`~multiscope.estimator.entry_kernel`, L_P's counts in :func:`multiscope.models.sdf.count_deeper`,
+the seating's frames in :meth:`~multiscope.estimator.line_model.LineModel.seated_contacts`) compute what the numpy references compute, to
 rounding: their tests hold each to its reference. Rounding is not nothing to a particle
 filter, whose resampling and shortlists turn a last bit into another draw, so the two give
 trials that can part after a few steps. With :data:`ENABLED` false the estimator takes the
